@@ -1,0 +1,195 @@
+#!/usr/bin/env python3
+"""The project's one task runner.
+
+    python3 build.py setup            create .venv/ (when missing) and install the project into it
+    python3 build.py test [ARGS]      ruff + the whole pytest suite (ARGS go to pytest)
+    python3 build.py demo [ARGS]      generate an animation from a prompt with the embedded default model
+    python3 build.py lint             ruff only
+    python3 build.py addon            zip the Blender add-on into dist/
+    python3 build.py corpus [ARGS]    rebuild the CMU corpus from ../shared/data (see README)
+
+Every command makes the environment first; that step is idempotent and takes well under a
+second when nothing changed (a stamp file records what was installed). Only the standard
+library is used here, so any Python 3.11 can run it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+VENV_PYTHON = VENV / "bin" / "python"
+STAMP = VENV / ".mdd-install-stamp"
+
+# torch is installed on its own, pinned, before anything else: its CPU wheel lies on the
+# project's machines, and any other spec lets pip's resolver fetch a multi-GB CUDA build.
+TORCH_SPEC = "torch==2.13.0"
+EXTRAS = "test,blender"
+
+# Shared libraries that `import bpy` (and Workbench rendering) need, with the Debian
+# packages that provide them (BLENDER.md §1).
+BPY_SYSTEM_LIBS = {
+    "libX11.so.6": "libx11-6",
+    "libXext.so.6": "libxext6",
+    "libXrender.so.1": "libxrender1",
+    "libXfixes.so.3": "libxfixes3",
+    "libXi.so.6": "libxi6",
+    "libxkbcommon.so.0": "libxkbcommon0",
+    "libSM.so.6": "libsm6",
+    "libICE.so.6": "libice6",
+    "libGL.so.1": "libgl1",
+    "libEGL.so.1": "libegl1",
+}
+EXTRA_DEBIAN_PACKAGES = ["libegl-mesa0", "libgl1-mesa-dri"]
+
+
+def log(message: str) -> None:
+    print(f"[build] {message}", flush=True)
+
+
+def run(cmd: list[str], **kwargs) -> None:
+    log("$ " + " ".join(str(c) for c in cmd))
+    subprocess.run(cmd, check=True, cwd=ROOT, **kwargs)
+
+
+def _install_fingerprint() -> str:
+    digest = hashlib.sha256()
+    for name in ("pyproject.toml", "build.py"):
+        digest.update((ROOT / name).read_bytes())
+    digest.update(sys.version.encode())
+    return digest.hexdigest()
+
+
+def missing_system_libs() -> dict[str, str]:
+    """Return {library: debian package} for the bpy libraries the dynamic loader cannot find."""
+    try:
+        listing = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        listing = ""
+    return {lib: pkg for lib, pkg in BPY_SYSTEM_LIBS.items() if lib not in listing}
+
+
+def ensure_system_libs() -> None:
+    missing = missing_system_libs()
+    if not missing:
+        return
+    packages = sorted(set(missing.values()) | set(EXTRA_DEBIAN_PACKAGES))
+    if os.geteuid() == 0 and shutil.which("apt-get"):
+        log(f"installing system libraries for bpy: {' '.join(packages)}")
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        run(["apt-get", "update", "-qq"], env=env)
+        run(["apt-get", "install", "-y", "-qq", "--no-install-recommends", *packages], env=env)
+        still = missing_system_libs()
+        if still:
+            raise SystemExit(f"[build] still missing after apt-get: {', '.join(still)}")
+        return
+    raise SystemExit(
+        "[build] bpy needs these system libraries, which are missing: "
+        + ", ".join(missing)
+        + f"\n[build] install them as root: apt-get install --no-install-recommends {' '.join(packages)}"
+    )
+
+
+def ensure_venv() -> Path:
+    """Create .venv/ when missing and install the project; fast no-op when already done."""
+    fingerprint = _install_fingerprint()
+    if VENV_PYTHON.exists() and STAMP.exists() and STAMP.read_text().strip() == fingerprint:
+        return VENV_PYTHON
+    if sys.version_info[:2] != (3, 11):
+        raise SystemExit(f"[build] Python 3.11 is required (bpy 5.0.1 has wheels only for 3.11); this is {sys.version}")
+    ensure_system_libs()
+    if not VENV_PYTHON.exists():
+        log(f"creating {VENV}")
+        run([sys.executable, "-m", "venv", str(VENV)])
+    pip = [str(VENV_PYTHON), "-m", "pip", "install", "--disable-pip-version-check", "-q"]
+    run([*pip, "--upgrade", "pip>=24", "setuptools>=68", "wheel"])
+    run([*pip, TORCH_SPEC])
+    # --no-build-isolation: the build backend comes from the venv, so no extra download.
+    run([*pip, "--no-build-isolation", "-e", f".[{EXTRAS}]", TORCH_SPEC])
+    STAMP.write_text(fingerprint + "\n")
+    return VENV_PYTHON
+
+
+def cmd_setup(_args: list[str]) -> int:
+    ensure_venv()
+    log(f"environment ready: {VENV_PYTHON}")
+    return 0
+
+
+def cmd_lint(_args: list[str]) -> int:
+    python = ensure_venv()
+    return subprocess.run([str(python), "-m", "ruff", "check", "."], cwd=ROOT).returncode
+
+
+def cmd_test(args: list[str]) -> int:
+    python = ensure_venv()
+    code = cmd_lint([])
+    if code != 0:
+        log("ruff found problems (see above)")
+        return code
+    env = dict(os.environ, PYTHONHASHSEED="0", HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1")
+    return subprocess.run([str(python), "-m", "pytest", "-q", *args], cwd=ROOT, env=env).returncode
+
+
+def cmd_demo(args: list[str]) -> int:
+    python = ensure_venv()
+    if not args:
+        args = ["--prompt", "a person walks forward and waves with the right hand"]
+    out = ROOT / "outputs" / "demo"
+    return subprocess.run(
+        [str(python), "-m", "mdd_core", "generate", "--out", str(out), *args],
+        cwd=ROOT,
+        env=dict(os.environ, HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1"),
+    ).returncode
+
+
+def cmd_corpus(args: list[str]) -> int:
+    python = ensure_venv()
+    return subprocess.run([str(python), "-m", "mdd_core", "corpus", *args], cwd=ROOT).returncode
+
+
+def cmd_addon(_args: list[str]) -> int:
+    source = ROOT / "blender_addon"
+    dist = ROOT / "dist"
+    dist.mkdir(exist_ok=True)
+    target = dist / "mdd_blender_addon.zip"
+    tmp = target.with_suffix(".zip.tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+        for path in sorted(source.rglob("*")):
+            if path.is_file() and "__pycache__" not in path.parts:
+                zf.write(path, Path("mdd_blender_addon") / path.relative_to(source))
+    os.replace(tmp, target)
+    log(f"wrote {target}")
+    return 0
+
+
+COMMANDS = {
+    "setup": cmd_setup,
+    "test": cmd_test,
+    "demo": cmd_demo,
+    "lint": cmd_lint,
+    "addon": cmd_addon,
+    "corpus": cmd_corpus,
+}
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(__doc__)
+        return 0
+    command, rest = argv[0], argv[1:]
+    if command not in COMMANDS:
+        print(f"build.py: unknown command {command!r}; expected one of {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    return COMMANDS[command](rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,69 @@
+"""The ``mdd`` command line.
+
+Each subcommand lives in the module that does the work; that module exposes
+``add_arguments(parser)`` and ``run(args) -> int``. Modules are imported only when
+their command runs, so ``mdd --help`` stays fast and a missing optional dependency
+of one command does not break the others.
+
+Errors from the project (bad input, missing files) print as one line on stderr and
+exit with code 2; ``--debug`` shows the traceback instead (SPEC §14).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from mdd_core import __version__
+from mdd_core.errors import MDDError
+
+# name -> (module, one-line help). Add a line here when a command's module exists.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "import": ("mdd_core.data.import_cmd", "build a HumanML3D-layout dataset from mocap files and captions"),
+    "corpus": ("mdd_core.data.corpus", "build the CMU (or Bandai Namco) corpus from a folder of mocap"),
+    "generate": ("mdd_core.generate", "generate motion from a prompt with a trained pipeline"),
+}
+
+USER_ERRORS = (MDDError, ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError)
+
+
+def build_parser(load_arguments_for: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mdd",
+        description="DiverseMotion (Motion Discrete Diffusion): text to human motion.",
+    )
+    parser.add_argument("--version", action="version", version=f"mdd {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        sp = sub.add_parser(name, help=help_text, description=help_text)
+        sp.set_defaults(_module=module_name)
+        if name == load_arguments_for:
+            module = importlib.import_module(module_name)
+            module.add_arguments(sp)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    debug = "--debug" in argv
+    try:
+        parser = build_parser(load_arguments_for=command if command in COMMANDS else None)
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 0
+        module = importlib.import_module(args._module)
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        print("mdd: interrupted", file=sys.stderr)
+        return 130
+    except USER_ERRORS as exc:
+        if debug:
+            raise
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"mdd {command or ''}: error: {message}".replace("  ", " "), file=sys.stderr)
+        return 2
