@@ -1,0 +1,1 @@
+"""Datasets: the HumanML3D layout, corpus builders and captions."""

@@ -1,0 +1,154 @@
+"""``mdd import``: a HumanML3D-layout dataset from any folder of mocap files plus captions.
+
+Captions come from a TSV file with lines ``name<TAB>caption[<TAB>start_s<TAB>end_s]``, where
+``name`` is the file name without its extensions (``02_03`` for ``02_03.bvh.xz``). A file
+without a caption gets phrases derived from its motion (origin ``motion``) unless
+``--require-captions`` is given. Splits are by subject, the part of the name matched by
+``--subject-regex`` (default: the text before the first underscore), never by clip.
+
+A file that fails to import is reported on stderr in one line and skipped; nothing is
+written for it, and the rest goes on. The dataset folder appears only when all is done.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import sys
+from collections import Counter
+from pathlib import Path
+
+from tqdm import tqdm
+
+from mdd_core.data.captions import describe_motion, swap_left_right
+from mdd_core.data.corpus import TARGET_FPS, _tag, _windows, assign_splits
+from mdd_core.data.humanml3d import CAPTION_KINDS, Caption, DatasetInfo, DatasetWriter
+from mdd_core.errors import DatasetError, MDDError
+
+MOCAP_SUFFIXES = (".bvh", ".amc", ".bvh.xz", ".amc.xz")
+
+
+def _stem(path: Path) -> str:
+    name = path.name
+    for suffix in (".xz", ".bvh", ".amc"):
+        if name.lower().endswith(suffix):
+            name = name[: -len(suffix)]
+    return name
+
+
+def find_mocap_files(inputs: list[Path]) -> list[Path]:
+    files: list[Path] = []
+    for item in inputs:
+        if item.is_dir():
+            files += sorted(p for p in item.rglob("*") if p.name.lower().endswith(MOCAP_SUFFIXES))
+        elif item.is_file():
+            files.append(item)
+        else:
+            raise DatasetError(f"{item}: no such file or folder")
+    return files
+
+
+def read_caption_table(path: Path) -> dict[str, list[Caption]]:
+    table: dict[str, list[Caption]] = {}
+    with path.open(encoding="utf-8", newline="") as f:
+        for n, row in enumerate(csv.reader(f, delimiter="\t"), start=1):
+            if not row or row[0].startswith("#"):
+                continue
+            if len(row) not in (2, 4):
+                raise DatasetError(f"{path}:{n}: expected 'name, caption[, start, end]' (tabs), got {len(row)} fields")
+            start = end = 0.0
+            if len(row) == 4:
+                try:
+                    start, end = float(row[2]), float(row[3])
+                except ValueError:
+                    raise DatasetError(f"{path}:{n}: start/end must be seconds, got {row[2]!r}, {row[3]!r}") from None
+            table.setdefault(row[0], []).append(Caption(row[1].strip(), start=start, end=end))
+    return table
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("inputs", nargs="+", type=Path, help="mocap files (BVH, ASF/AMC, optionally .xz) or folders")
+    parser.add_argument("--out", type=Path, required=True, help="dataset folder to write")
+    parser.add_argument("--captions", type=Path, help="TSV: name, caption[, start_s, end_s]")
+    parser.add_argument("--fps", type=float, help="true frame rate of the files (default: the file's own)")
+    parser.add_argument("--name", help="dataset name (default: the output folder's name)")
+    parser.add_argument("--caption-kind", choices=CAPTION_KINDS, default="curated", help="curated or automatic")
+    parser.add_argument("--licence", default="unknown", help="licence of the motion data")
+    parser.add_argument("--commercial", action="store_true", help="the data's licence allows commercial use")
+    parser.add_argument("--subject-regex", default=r"^([^_]+)", help="subject = group 1 of this on the file name")
+    parser.add_argument("--require-captions", action="store_true", help="fail files that have no caption")
+    parser.add_argument("--no-mirror", action="store_true", help="do not add mirrored 'M' copies")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mdd_core.mocap import load_smpl22
+    from mdd_core.representation import features_to_joints, joints_to_features, mirror_joints
+
+    files = find_mocap_files(args.inputs)
+    if not files:
+        raise DatasetError(f"{', '.join(map(str, args.inputs))}: no mocap files (.bvh, .amc, optionally .xz) found")
+    captions = read_caption_table(args.captions) if args.captions else {}
+    try:
+        subject_re = re.compile(args.subject_regex)
+    except re.error as exc:
+        raise DatasetError(f"--subject-regex {args.subject_regex!r}: {exc}") from None
+
+    loaded, failures = {}, []
+    for path in tqdm(files, desc="importing", unit="file"):
+        stem = _stem(path)
+        try:
+            if args.require_captions and stem not in captions:
+                raise DatasetError(f"{path}: no caption for {stem!r} in {args.captions}")
+            asf = None
+            if path.name.lower().endswith((".amc", ".amc.xz")):
+                candidates = sorted(path.parent.glob("*.asf"))
+                if len(candidates) != 1:
+                    raise DatasetError(f"{path}: expected exactly one .asf beside it, found {len(candidates)}")
+                asf = candidates[0]
+            joints, _ = load_smpl22(path, asf=asf, fps=args.fps, target_fps=TARGET_FPS)
+            loaded[stem] = (path, joints)
+        except MDDError as exc:
+            failures.append(str(exc).splitlines()[0])
+    if not loaded:
+        for line in failures:
+            print(f"failed: {line}", file=sys.stderr)
+        raise DatasetError(f"{args.out}: no file could be imported")
+
+    def subject_of(stem: str) -> str:
+        m = subject_re.search(stem)
+        return m.group(1) if m and m.groups() else stem
+
+    windows = {stem: _windows(len(j), None) for stem, (_, j) in loaded.items()}
+    per_subject: Counter = Counter()
+    for stem, wins in windows.items():
+        per_subject[subject_of(stem)] += len(wins)
+    splits = assign_splits(dict(per_subject))
+    info = DatasetInfo(
+        name=args.name or args.out.name, source="mdd import", caption_kind=args.caption_kind,
+        licence=args.licence, commercial_use=args.commercial,
+    )  # fmt: skip
+    writer = DatasetWriter(args.out, info, overwrite=args.overwrite)
+    try:
+        for stem, (_path, joints) in loaded.items():
+            for k, (start, end, _) in enumerate(windows[stem]):
+                window = joints[start:end]
+                feats = joints_to_features(window)
+                caps = list(captions.get(stem, [])) or [Caption(t) for t in describe_motion(features_to_joints(feats))]
+                variants = [(f"{stem}_{k:02d}", feats, caps)]
+                if not args.no_mirror:
+                    mirrored = [Caption(swap_left_right(c.text), (), c.start, c.end) for c in caps]
+                    variants.append((f"M{stem}_{k:02d}", joints_to_features(mirror_joints(window)), mirrored))
+                for clip_id, f, clip_caps in variants:
+                    tagged = [c for _, c in _tag([("", c) for c in clip_caps])]
+                    writer.add(clip_id, f, features_to_joints(f), tagged, splits[subject_of(stem)])
+        writer.finish(extra_files={"failures.txt": "".join(f"{line}\n" for line in failures)})
+    except BaseException:
+        writer.abort()
+        raise
+    for line in failures:
+        print(f"failed: {line}", file=sys.stderr)
+    n = sum(len(v) for v in writer.splits.values())
+    print(f"wrote {args.out}: {n} clips from {len(loaded)} files ({len(failures)} failed)")
+    return 0
