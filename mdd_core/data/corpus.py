@@ -176,10 +176,18 @@ def _captions_for_window(
     return out
 
 
-def _tag(captions: list[tuple[str, Caption]]) -> list[tuple[str, Caption]]:
-    from mdd_core.evaluation.pos import tag_caption  # POS tokens as HumanML3D's texts carry them
+_TAGGER = None
 
-    return [(origin, Caption(c.text, tuple(tag_caption(c.text)), c.start, c.end)) for origin, c in captions]
+
+def _tag(captions: list[tuple[str, Caption]]) -> list[tuple[str, Caption]]:
+    """Add HumanML3D's 'word/POS' tokens. The corpus uses the offline lexicon tagger: it needs no
+    third-party model download and is deterministic; the evaluator trained on the corpus sees the same tags."""
+    global _TAGGER
+    from mdd_core.evaluation.pos import caption_tokens, get_tagger
+
+    if _TAGGER is None:
+        _TAGGER = get_tagger("lexicon")
+    return [(o, Caption(c.text, tuple(caption_tokens(c.text, _TAGGER)), c.start, c.end)) for o, c in captions]
 
 
 def build_cmu_corpus(
