@@ -1,0 +1,1 @@
+"""Text conditioning: hierarchical semantic aggregation (HSA) over a frozen local text encoder."""
