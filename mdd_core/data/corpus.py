@@ -11,7 +11,8 @@ The recipe (also in the README, with the statistics of the build):
    by taking every (fps/20)-th frame from frame 0, as HumanML3D did.
 3. **Windows.** Where HumanML3D cut clips from a trial (``humanml3d_cmu/clips.tsv``), those
    exact 20 fps ranges are the windows (capped at 196 frames), so that HumanML3D's captions
-   apply; otherwise consecutive windows of at most 196 frames, the last kept if >= 40.
+   apply; otherwise the fewest consecutive windows of at most 196 frames, of nearly equal
+   length (no frame lost; takes shorter than 40 frames give none).
 4. **Captions**, best first, each tagged with its origin in ``captions.tsv``:
    HumanML3D's human captions for that clip (``humanml3d``), KIT-ML's caption of the take
    when the window covers most of it (``kitml``), CMU's trial description as a sentence
@@ -94,17 +95,9 @@ def discover_takes(root: Path) -> dict[str, Take]:
     return dict(sorted(takes.items()))
 
 
-def _find_asf(amc: Path, subject: str) -> Path | None:
-    for folder in (amc.parent, amc.parent.parent):
-        for name in (f"{subject}.asf", f"{int(subject)}.asf"):
-            if (folder / name).is_file():
-                return folder / name
-    return None
-
-
 def load_take_joints(take: Take, fps_table: dict[str, float]) -> tuple[np.ndarray, str, Path, float]:
     """SMPL-22 joints at 20 fps for one take, trying forms in order of preference."""
-    from mdd_core.mocap import load_smpl22  # the importers
+    from mdd_core.mocap import import_file  # the importers find the ASF beside an AMC themselves
 
     fps = fps_table.get(take.trial)
     errors = []
@@ -112,11 +105,8 @@ def load_take_joints(take: Take, fps_table: dict[str, float]) -> tuple[np.ndarra
     for form in forms:
         path = take.files[form]
         try:
-            asf = _find_asf(path, take.subject) if form == "amc" else None
-            if form == "amc" and asf is None:
-                raise MDDError(f"{path}: no ASF skeleton {take.subject}.asf beside it")
-            joints, native_fps = load_smpl22(path, asf=asf, fps=fps, target_fps=TARGET_FPS)
-            return joints, form, path, native_fps
+            imported = import_file(path, fps=fps)
+            return imported.joints, form, path, imported.source_fps
         except (MDDError, ValueError, OSError) as exc:
             errors.append(str(exc).splitlines()[0])
     raise DatasetError(f"trial {take.trial}: no form could be imported ({'; '.join(errors)})")
@@ -131,12 +121,9 @@ def _windows(n_frames: int, clips: list | None) -> list[tuple[int, int, str | No
                 out.append((clip.start, end, clip.humanml_id))
         if out:
             return out
-    out, start = [], 0
-    while n_frames - start >= MIN_WINDOW:
-        end = min(start + MAX_WINDOW, n_frames)
-        out.append((start, end, None))
-        start = end
-    return out
+    from mdd_core.mocap import window_bounds  # fewest near-equal windows, no frame lost
+
+    return [(start, end, None) for start, end in window_bounds(n_frames, MAX_WINDOW, MIN_WINDOW)]
 
 
 def assign_splits(subject_windows: dict[str, int]) -> dict[str, str]:
@@ -330,7 +317,7 @@ def build_bandai_corpus(root: Path, out: Path, *, overwrite: bool = False, mirro
     The actors are not identified per file, so splits are by take (a fixed hash of the file name)."""
     import json
 
-    from mdd_core.mocap import load_smpl22
+    from mdd_core.mocap import import_file
     from mdd_core.representation import features_to_joints, joints_to_features, mirror_joints
 
     files = sorted(root.rglob("dataset-*/data/*.bvh"))
@@ -352,7 +339,7 @@ def build_bandai_corpus(root: Path, out: Path, *, overwrite: bool = False, mirro
                 styles = (dataset_dir / "cfg" / "style_label.txt").read_text(encoding="utf-8").split()
                 content = contents[labels["content"]].split("_", 1)[1]
                 style = styles[labels["style"]].split("_", 1)[1]
-                joints, _ = load_smpl22(path, target_fps=TARGET_FPS)
+                joints = import_file(path).joints
             except (MDDError, OSError, KeyError, IndexError, ValueError) as exc:
                 failures.append(f"{path}: {str(exc).splitlines()[0]}")
                 continue

@@ -22,7 +22,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from mdd_core.data.captions import describe_motion, swap_left_right
-from mdd_core.data.corpus import TARGET_FPS, _tag, _windows, assign_splits
+from mdd_core.data.corpus import _tag, _windows, assign_splits
 from mdd_core.data.humanml3d import CAPTION_KINDS, Caption, DatasetInfo, DatasetWriter
 from mdd_core.errors import DatasetError, MDDError
 
@@ -83,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mdd_core.mocap import load_smpl22
+    from mdd_core.mocap import import_file
     from mdd_core.representation import features_to_joints, joints_to_features, mirror_joints
 
     files = find_mocap_files(args.inputs)
@@ -101,14 +101,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             if args.require_captions and stem not in captions:
                 raise DatasetError(f"{path}: no caption for {stem!r} in {args.captions}")
-            asf = None
-            if path.name.lower().endswith((".amc", ".amc.xz")):
-                candidates = sorted(path.parent.glob("*.asf"))
-                if len(candidates) != 1:
-                    raise DatasetError(f"{path}: expected exactly one .asf beside it, found {len(candidates)}")
-                asf = candidates[0]
-            joints, _ = load_smpl22(path, asf=asf, fps=args.fps, target_fps=TARGET_FPS)
-            loaded[stem] = (path, joints)
+            loaded[stem] = (path, import_file(path, fps=args.fps).joints)
         except MDDError as exc:
             failures.append(str(exc).splitlines()[0])
     if not loaded:

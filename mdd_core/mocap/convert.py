@@ -1,0 +1,436 @@
+"""From a mocap file to SMPL-22 joint positions in metres, Y up, at 20 fps, in windows.
+
+The chain is ``load_motion`` (read, repair, forward kinematics, drop the T-pose frame,
+units) -> ``to_smpl22`` (rig preset) -> ``resample`` (true fps -> 20 fps) ->
+``split_windows`` (at most 196 frames, at least 40). ``import_file`` runs all of it;
+``import_folder`` runs it over many files and collects failures instead of stopping.
+
+Axes: every supported source is right-handed and Y-up with the subject's left at +X when
+facing +Z, the convention of HumanML3D's processed joints (REFERENCE §1.1). HumanML3D got
+there from AMASS (Z-up) with a Y/Z swap and then ``x *= -1`` (two reflections, i.e. a
+rotation), so its non-'M' clips are not mirrored and neither are ours: positions are used
+as the files give them. Facing and the start position are left to the feature code
+(``move_to_origin`` is offered for previews).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mdd_core.errors import MotionFormatError
+from mdd_core.mocap.asf_amc import ASFSkeleton, amc_world_positions, read_amc, read_asf
+from mdd_core.mocap.bvh import BVHData, bvh_world_positions, read_bvh
+from mdd_core.mocap.fps import resolve_fps, trial_id
+from mdd_core.mocap.rigs import RigPreset, UnknownRigError, detect_rig, get_rig
+from mdd_core.mocap.textio import base_name, format_suffix
+from mdd_core.skeleton import SMPL22_JOINT_NAMES
+
+TARGET_FPS = 20.0
+MAX_FRAMES = 196
+MIN_FRAMES = 40
+HEIGHT_RANGE_M = (1.4, 2.1)
+# Stature / (ankle-to-head-joint chain length): HumanML3D's template (000021 frame 0) has a
+# chain of 1.58 m (legs 0.93 m via hip and pelvis, trunk 0.65 m) for a body about 1.75 m tall.
+STATURE_PER_CHAIN = 1.1
+_UNIT_CANDIDATES_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
+MOTION_SUFFIXES = (".bvh", ".amc")
+
+
+@dataclass
+class SourceMotion:
+    """A take as read from its file, before mapping to SMPL-22.
+
+    Attributes:
+        path: the source file.
+        positions: (T, P, 3) world positions of the rig's points in metres, Y up; the
+            added T-pose frame is already dropped.
+        names: the P point names (BVH joints with End Sites as ``<parent>_end``; ASF
+            bones at their start joint, ``root``, ``<leaf>_end``).
+        fps: the true frame rate; ``fps_source`` says where it came from
+            (``argument``, ``table`` or ``header``).
+        rig: the rig preset used.
+        unit_m: metres per file unit; ``unit_source`` is ``asf``, ``preset`` or ``height``.
+        dropped_tpose: whether frame 0 was removed as an added T-pose.
+    """
+
+    path: str
+    positions: np.ndarray
+    names: list[str]
+    fps: float
+    fps_source: str
+    rig: RigPreset
+    unit_m: float
+    unit_source: str
+    dropped_tpose: bool
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.positions.shape[0])
+
+
+def find_asf(amc_path: str | Path) -> Path:
+    """The skeleton of a CMU AMC file: ``SS.asf`` (or ``SS.asf.xz``) in the same folder.
+
+    Raises:
+        MotionFormatError: no such file (e.g. CMU subject 35, whose ASF is not in the data).
+    """
+    amc_path = Path(amc_path)
+    subject = base_name(amc_path).split("_")[0]
+    for name in (f"{subject}.asf", f"{subject}.asf.xz", f"{subject}.ASF"):
+        candidate = amc_path.parent / name
+        if candidate.is_file():
+            return candidate
+    raise MotionFormatError(str(amc_path), f"no skeleton: {subject}.asf not found next to it")
+
+
+def repair_offsets(data: BVHData, repairs: dict[str, str]) -> BVHData:
+    """A copy of ``data`` where each joint in ``repairs`` with a zero OFFSET takes the OFFSET of the named joint."""
+    if not repairs:
+        return data
+    offsets = data.offsets.copy()
+    index = {n: i for i, n in enumerate(data.names)}
+    for joint, source in repairs.items():
+        if joint in index and source in index and not np.any(offsets[index[joint]]):
+            offsets[index[joint]] = data.offsets[index[source]]
+    return dataclasses.replace(data, offsets=offsets)
+
+
+def load_motion(
+    path: str | Path,
+    *,
+    fps: float | None = None,
+    rig: str | RigPreset | None = None,
+    fps_table: str | Path | dict[str, float] | None = None,
+    skeleton: ASFSkeleton | str | Path | None = None,
+    drop_tpose: bool | None = None,
+) -> SourceMotion:
+    """Read a BVH or AMC file (plain or ``.xz``) into metres, Y up, at its true frame rate.
+
+    Args:
+        path: ``*.bvh`` or ``*.amc``, optionally ``.xz``-compressed.
+        fps: the true frame rate; overrides the table and the header.
+        rig: a preset name or :class:`RigPreset`; None = detect it from the joint names.
+        fps_table: ``fps.tsv`` path or {trial: fps}; None = look for ``fps.tsv`` in the
+            folders above the file (``shared/data/cmu/fps.tsv``).
+        skeleton: the ASF for an AMC file (object or path); None = ``SS.asf`` next to it.
+        drop_tpose: drop frame 0; None = as the rig preset says (CMU MotionBuilder and
+            Daz BVH: yes; 3dsMax BVH, Bandai Namco, Mixamo, AMC: no).
+
+    Raises:
+        MotionFormatError: malformed file, unknown rig, implausible or unknown units, no frames.
+    """
+    path = Path(path)
+    suffix = format_suffix(path)
+    if suffix == ".bvh":
+        data = read_bvh(path)
+        preset = _preset(path, data.names, rig)
+        data = repair_offsets(data, preset.offset_repairs)
+        raw = bvh_world_positions(data)
+        names = list(data.names)
+        header_fps: float | None = data.header_fps
+        unit_m, unit_source = preset.unit_m, "preset"
+    elif suffix == ".amc":
+        if skeleton is None:
+            skeleton = find_asf(path)
+        if not isinstance(skeleton, ASFSkeleton):
+            skeleton = read_asf(skeleton)
+        raw = amc_world_positions(skeleton, read_amc(path, skeleton))
+        names = skeleton.point_names()
+        preset = _preset(path, names, rig)
+        header_fps = None
+        unit_m, unit_source = skeleton.metres_per_unit, "asf"
+    else:
+        raise MotionFormatError(str(path), f"unsupported file type {suffix or '(none)'!r}; expected .bvh or .amc")
+
+    drop = preset.tpose_frame0 if drop_tpose is None else drop_tpose
+    if drop:
+        if raw.shape[0] < 2:
+            raise MotionFormatError(str(path), "no frames after the added T-pose frame 0")
+        raw = raw[1:]
+    try:
+        rate, fps_source = resolve_fps(path, fps=fps, fps_table=fps_table, header_fps=header_fps)
+    except ValueError as exc:
+        raise MotionFormatError(str(path), str(exc).removeprefix(f"{path}: ")) from None
+    if unit_m is None:
+        unit_m, unit_source = _infer_unit(path, raw, names, preset), "height"
+    else:
+        _check_height(path, raw, names, preset, unit_m, unit_source)
+    return SourceMotion(
+        path=str(path),
+        positions=raw * unit_m,
+        names=names,
+        fps=rate,
+        fps_source=fps_source,
+        rig=preset,
+        unit_m=unit_m,
+        unit_source=unit_source,
+        dropped_tpose=drop,
+    )
+
+
+def _preset(path: Path, names: list[str], rig: str | RigPreset | None) -> RigPreset:
+    try:
+        if rig is None:
+            return detect_rig(names, source="joints")
+        preset = get_rig(rig)
+        if preset.unmapped(names):
+            raise UnknownRigError(preset.unmapped_message(names))
+        return preset
+    except UnknownRigError as exc:
+        raise MotionFormatError(str(path), str(exc)) from None
+
+
+def figure_height(joints: np.ndarray) -> float:
+    """Estimated stature (in the joints' units) from one SMPL-22 frame (22, 3).
+
+    Chain length ankle -> knee -> hip -> pelvis (mean of both legs) plus pelvis -> spine1 ->
+    spine2 -> spine3 -> neck -> head, times ``STATURE_PER_CHAIN``. Pose-independent for rigid rigs.
+    """
+    j = SMPL22_JOINT_NAMES.index
+
+    def chain(*names: str) -> float:
+        idx = [j(n) for n in names]
+        return float(sum(np.linalg.norm(joints[a] - joints[b]) for a, b in zip(idx[:-1], idx[1:], strict=True)))
+
+    legs = 0.5 * (chain("L_ankle", "L_knee", "L_hip", "pelvis") + chain("R_ankle", "R_knee", "R_hip", "pelvis"))
+    trunk = chain("pelvis", "spine1", "spine2", "spine3", "neck", "head")
+    return (legs + trunk) * STATURE_PER_CHAIN
+
+
+def _height_units(raw: np.ndarray, names: list[str], preset: RigPreset) -> float:
+    return figure_height(preset.to_smpl22(raw[:1], names)[0])
+
+
+def _check_height(path: Path, raw: np.ndarray, names: list[str], preset: RigPreset, unit_m: float, source: str) -> None:
+    height = _height_units(raw, names, preset) * unit_m
+    lo, hi = HEIGHT_RANGE_M
+    if not lo <= height <= hi:
+        raise MotionFormatError(
+            str(path),
+            f"unknown units: at {unit_m:g} m per unit ({source} {preset.name}) the figure would be {height:.2f} m "
+            f"tall, a person is {lo}-{hi} m",
+        )
+
+
+def _infer_unit(path: Path, raw: np.ndarray, names: list[str], preset: RigPreset) -> float:
+    height = _height_units(raw, names, preset)
+    lo, hi = HEIGHT_RANGE_M
+    for unit_m in _UNIT_CANDIDATES_M.values():
+        if lo <= height * unit_m <= hi:
+            return unit_m
+    tried = ", ".join(f"{name} -> {height * u:.3g} m" for name, u in _UNIT_CANDIDATES_M.items())
+    raise MotionFormatError(str(path), f"unknown units: no unit gives a figure {lo}-{hi} m tall ({tried})")
+
+
+def to_smpl22(motion: SourceMotion, rig: str | RigPreset | None = None) -> np.ndarray:
+    """(T, 22, 3) SMPL-22 joints in metres, Y up, at ``motion.fps`` (``rig`` overrides ``motion.rig``)."""
+    preset = motion.rig if rig is None else get_rig(rig)
+    try:
+        return preset.to_smpl22(motion.positions, motion.names)
+    except UnknownRigError as exc:
+        raise MotionFormatError(motion.path, str(exc)) from None
+
+
+def resample(joints: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS, mode: str = "auto") -> np.ndarray:
+    """Resample (T, ...) frames from ``src_fps`` to ``dst_fps``.
+
+    Modes:
+        ``stride``: keep frames 0, s, 2s, ... with ``s = src_fps / dst_fps``, which must be a
+            whole number (HumanML3D's ``down_sample = int(fps / 20)``: exact at 120 and 60 fps).
+        ``linear``: sample times k / dst_fps, k = 0, 1, ... up to the last source frame,
+            interpolating linearly between neighbouring frames (for e.g. 30 fps).
+        ``auto``: ``stride`` when the ratio is a whole number, else ``linear``.
+    """
+    joints = np.asarray(joints)
+    if not (src_fps > 0 and dst_fps > 0):
+        raise ValueError(f"src_fps={src_fps!r}, dst_fps={dst_fps!r}: frame rates must be positive")
+    ratio = src_fps / dst_fps
+    whole = abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1
+    if mode == "auto":
+        mode = "stride" if whole else "linear"
+    if mode == "stride":
+        if not whole:
+            raise ValueError(f"mode='stride': {src_fps:g} fps is not a whole multiple of {dst_fps:g} fps; use 'linear'")
+        return joints[:: int(round(ratio))].copy()
+    if mode != "linear":
+        raise ValueError(f"mode={mode!r}: expected 'auto', 'stride' or 'linear'")
+    n = joints.shape[0]
+    if n == 0:
+        return joints.copy()
+    count = int(math.floor((n - 1) / ratio + 1e-9)) + 1
+    t = np.arange(count) * ratio
+    lo = np.minimum(np.floor(t).astype(np.int64), n - 1)
+    hi = np.minimum(lo + 1, n - 1)
+    w = (t - lo).reshape((-1,) + (1,) * (joints.ndim - 1))
+    return joints[lo] * (1.0 - w) + joints[hi] * w
+
+
+def window_bounds(
+    num_frames: int, max_len: int = MAX_FRAMES, min_len: int = MIN_FRAMES, placement: str = "even"
+) -> list[tuple[int, int]]:
+    """(start, end) frame ranges (end exclusive) cutting a take into windows.
+
+    Placements:
+        ``even`` (default): the fewest windows of at most ``max_len`` frames, consecutive,
+            non-overlapping, covering the whole take, lengths differing by at most one
+            (e.g. 200 frames -> 100 + 100). Loses no frames; a take shorter than ``min_len``
+            gives none. With two or more windows each is longer than ``max_len / 2``.
+        ``consecutive``: windows of exactly ``max_len`` from frame 0, the remainder kept if it
+            has at least ``min_len`` frames.
+    """
+    if max_len < 1 or min_len < 1 or min_len > max_len:
+        raise ValueError(f"max_len={max_len}, min_len={min_len}: need 1 <= min_len <= max_len")
+    if num_frames < min_len:
+        return []
+    if placement == "even":
+        count = -(-num_frames // max_len)
+        edges = [round(k * num_frames / count) for k in range(count + 1)]
+        return list(zip(edges[:-1], edges[1:], strict=True))
+    if placement == "consecutive":
+        bounds = [(s, min(s + max_len, num_frames)) for s in range(0, num_frames, max_len)]
+        return [(s, e) for s, e in bounds if e - s >= min_len]
+    raise ValueError(f"placement={placement!r}: expected 'even' or 'consecutive'")
+
+
+def split_windows(
+    joints: np.ndarray, max_len: int = MAX_FRAMES, min_len: int = MIN_FRAMES, placement: str = "even"
+) -> list[np.ndarray]:
+    """Cut (T, ...) frames into windows; see :func:`window_bounds`."""
+    return [joints[s:e] for s, e in window_bounds(len(joints), max_len, min_len, placement)]
+
+
+def move_to_origin(joints: np.ndarray) -> np.ndarray:
+    """A copy of (T, 22, 3) joints moved so that frame 0's pelvis is at x = z = 0 (height kept)."""
+    out = np.array(joints, dtype=np.float64, copy=True)
+    out[..., 0] -= out[0, 0, 0]
+    out[..., 2] -= out[0, 0, 2]
+    return out
+
+
+@dataclass
+class ImportedMotion:
+    """One imported take.
+
+    Attributes:
+        path: the source file.
+        trial: CMU trial id from the file name, or the file's base name.
+        joints: (T, 22, 3) SMPL-22 joints of the whole take at 20 fps, metres, Y up.
+        windows: (start, end) ranges of ``joints`` (end exclusive), see :func:`window_bounds`.
+        source_fps, fps_source, rig, unit_source: as in :class:`SourceMotion`.
+    """
+
+    path: str
+    trial: str
+    joints: np.ndarray
+    windows: list[tuple[int, int]]
+    source_fps: float
+    fps_source: str
+    rig: str
+    unit_source: str
+
+    def window_joints(self) -> list[np.ndarray]:
+        return [self.joints[s:e] for s, e in self.windows]
+
+
+def import_file(
+    path: str | Path,
+    *,
+    fps: float | None = None,
+    rig: str | RigPreset | None = None,
+    fps_table: str | Path | dict[str, float] | None = None,
+    mode: str = "auto",
+    max_len: int = MAX_FRAMES,
+    min_len: int = MIN_FRAMES,
+    placement: str = "even",
+) -> ImportedMotion:
+    """Load, map to SMPL-22, resample to 20 fps and window one file. Raises ``MotionFormatError``."""
+    motion = load_motion(path, fps=fps, rig=rig, fps_table=fps_table)
+    joints = resample(to_smpl22(motion), motion.fps, TARGET_FPS, mode).astype(np.float32)
+    return ImportedMotion(
+        path=motion.path,
+        trial=trial_id(path) or base_name(path),
+        joints=joints,
+        windows=window_bounds(len(joints), max_len, min_len, placement),
+        source_fps=motion.fps,
+        fps_source=motion.fps_source,
+        rig=motion.rig.name,
+        unit_source=motion.unit_source,
+    )
+
+
+def is_motion_file(path: str | Path) -> bool:
+    """True for ``*.bvh``, ``*.amc`` and their ``.xz`` forms."""
+    return format_suffix(path) in MOTION_SUFFIXES
+
+
+def expand_paths(paths: str | Path | Iterable[str | Path]) -> list[Path]:
+    """Motion files among ``paths``; folders are searched recursively; sorted."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found.extend(q for q in p.rglob("*") if q.is_file() and is_motion_file(q))
+        else:
+            found.append(p)
+    return sorted(found)
+
+
+def import_folder(
+    paths: str | Path | Iterable[str | Path],
+    *,
+    out_dir: str | Path | None = None,
+    fps_table: str | Path | dict[str, float] | None = None,
+    rig: str | RigPreset | None = None,
+    **options,
+) -> tuple[list[ImportedMotion], list[str]]:
+    """Import many files, going on past failures.
+
+    Args:
+        paths: files and/or folders (searched recursively for .bvh/.amc, plain or .xz).
+        out_dir: if given, each window of each imported file is written there as
+            ``<trial>_<k>.npy`` (float32 (T, 22, 3)), each through a temporary file and a rename;
+            nothing is written for a file that fails.
+        fps_table, rig, options: passed to :func:`import_file`.
+
+    Returns:
+        (results, failures): the imported takes, and one line ``"<path>: <problem>"`` per failed file.
+    """
+    results: list[ImportedMotion] = []
+    failures: list[str] = []
+    for path in expand_paths(paths):
+        try:
+            result = import_file(path, fps_table=fps_table, rig=rig, **options)
+        except (MotionFormatError, OSError) as exc:
+            failures.append(_one_line(path, exc))
+            continue
+        results.append(result)
+        if out_dir is not None:
+            for k, window in enumerate(result.window_joints()):
+                _save_npy(Path(out_dir) / f"{result.trial}_{k}.npy", window)
+    return results, failures
+
+
+def _one_line(path: Path, exc: Exception) -> str:
+    text = str(exc) if isinstance(exc, MotionFormatError) else f"{path}: {exc.__class__.__name__}: {exc}"
+    return " ".join(text.split())
+
+
+def _save_npy(target: Path, array: np.ndarray) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.save(fh, array)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
