@@ -23,6 +23,8 @@ from mdd_core.errors import MDDError
 COMMANDS: dict[str, tuple[str, str]] = {
     "import": ("mdd_core.data.import_cmd", "build a HumanML3D-layout dataset from mocap files and captions"),
     "corpus": ("mdd_core.data.corpus", "build the CMU (or Bandai Namco) corpus from a folder of mocap"),
+    "train-vq": ("mdd_core.vq.train", "train the motion VQ-VAE (tokenizer) on a HumanML3D-layout dataset"),
+    "tokenize": ("mdd_core.vq.tokenize", "encode a dataset into a token cache with a trained VQ-VAE"),
     "generate": ("mdd_core.generate", "generate motion from a prompt with a trained pipeline"),
 }
 

@@ -244,7 +244,8 @@ def build_cmu_corpus(
                         caption_rows.append(f"{clip_id}\t{n}\t{origin}\t{cap.text}")
                         origins[origin] += 1
                         vocabulary.update(re.findall(r"[a-z']+", cap.text.lower()))
-                    frames_total += len(f)
+                    if clip_joints is window:  # count each take's motion once, not its mirror
+                        frames_total += len(f)
         n_clips = sum(len(v) for v in writer.splits.values())
         stats = {
             "takes_found": len(takes),
@@ -253,7 +254,7 @@ def build_cmu_corpus(
             "clips": n_clips,
             "clips_per_split": {s: len(v) for s, v in writer.splits.items()},
             "subjects_per_split": dict(Counter(splits.values())),
-            "minutes": round(frames_total / TARGET_FPS / 60, 2),
+            "minutes_without_mirrors": round(frames_total / TARGET_FPS / 60, 2),
             "captions": sum(origins.values()),
             "captions_per_clip": round(sum(origins.values()) / max(n_clips, 1), 2),
             "captions_by_origin": dict(origins),

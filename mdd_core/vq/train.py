@@ -1,0 +1,169 @@
+"""``mdd train-vq``: train the motion VQ-VAE on a dataset in HumanML3D layout (R§2.4).
+
+One process::
+
+    mdd train-vq --data DATASET --out runs/vq --steps 20000 --batch-size 64
+
+Several (gloo on CPU, NCCL on GPUs; ``--batch-size`` is the global batch)::
+
+    torchrun --nproc_per_node 4 -m mdd_core train-vq --data DATASET --out runs/vq
+
+Data as T2M-GPT: train clips of at least ``--window`` frames, one random window per clip per draw,
+clips visited in shuffled epochs, z-normalised with the dataset's Mean/Std (stored in the model).
+Validation reconstructs whole val clips and reports MPJPE in mm on the joints recovered from the
+features. The trained model is written to ``OUT/model`` (config.json + model.safetensors).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mdd_core.data.humanml3d import HumanML3DFolder
+from mdd_core.errors import DatasetError
+from mdd_core.training import ddp
+from mdd_core.training.loop import FitResult, LoopConfig, fit
+from mdd_core.training.sampler import EpochSampler, shard
+from mdd_core.vq.losses import vq_loss
+from mdd_core.vq.model import VQVAE, VQVAEConfig
+from mdd_core.vq.validation import validation_metrics
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset folder in HumanML3D layout")
+    p.add_argument("--out", required=True, help="run folder: checkpoints/, metrics.jsonl, model/")
+    p.add_argument("--config", default="default", help="'default', 'paper' or a VQVAEConfig config.json")
+    p.add_argument("--steps", type=int, default=300999, help="optimiser steps incl. warm-up (T2M-GPT: 999+300000)")
+    p.add_argument("--batch-size", type=int, default=256, help="global batch (split among processes)")
+    p.add_argument("--window", type=int, default=64, help="training window in frames")
+    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--warmup", type=int, default=1000, help="T2M-GPT's --warm-up-iter")
+    p.add_argument("--milestones", type=int, nargs="*", default=[200000], help="main-phase steps of lr decay")
+    p.add_argument("--gamma", type=float, default=0.05)
+    p.add_argument("--commit", type=float, default=0.02, help="commitment loss weight")
+    p.add_argument("--positions-weight", type=float, default=0.5, help="T2M-GPT's 'velocity' (RIC positions) loss")
+    p.add_argument("--ema-decay", type=float, default=0.0, help="EMA of the weights (0 = off, as T2M-GPT)")
+    p.add_argument("--val-every", type=int, default=1000)
+    p.add_argument("--val-clips", type=int, default=256, help="val clips reconstructed per validation (0 = all)")
+    p.add_argument("--ckpt-every", type=int, default=1000)
+    p.add_argument("--log-every", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out, if any")
+    p.add_argument("--stop-after", type=int, default=None, help="checkpoint and stop at this step (sessions)")
+    p.add_argument("--device", default=None, help="cpu, cuda (default: cuda:LOCAL_RANK if available)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def _model_config(spec: str, input_dim: int) -> VQVAEConfig:
+    if spec == "default":
+        return VQVAEConfig.default(input_dim)
+    if spec == "paper":
+        return VQVAEConfig.paper(input_dim)
+    cfg = VQVAEConfig.load(spec)
+    if cfg.input_dim != input_dim:
+        raise ValueError(f"--config {spec}: input_dim {cfg.input_dim} does not match the dataset's {input_dim}")
+    return cfg
+
+
+def _load_split(folder: HumanML3DFolder, split: str, min_frames: int) -> tuple[list[str], list[np.ndarray]]:
+    ids, clips = [], []
+    for clip_id in folder.ids(split):
+        if folder.motion_path(clip_id).is_file():
+            motion = folder.load_motion(clip_id)
+            if len(motion) >= min_frames:
+                ids.append(clip_id)
+                clips.append(motion)
+    return ids, clips
+
+
+def run(args: argparse.Namespace) -> int:
+    info = ddp.setup(args.device)
+    try:
+        return _train(args, info)
+    finally:
+        ddp.teardown()
+
+
+def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
+    folder = HumanML3DFolder(args.data)
+    skeleton = folder.info.skeleton
+    mean, std = folder.mean_std()
+    _, train = _load_split(folder, "train", args.window)
+    if not train:
+        raise DatasetError(f"{args.data}: no train clip has >= {args.window} frames")
+    torch.manual_seed(args.seed)  # the same initial weights for the same seed (and on every rank)
+    model = VQVAE(_model_config(args.config, folder.skeleton.feature_dim))
+    fpt = model.config.frames_per_token
+    _, val = _load_split(folder, "val", fpt) if folder.has_split("val") else ([], [])
+    if args.val_clips:
+        val = val[: args.val_clips]
+    if args.batch_size % info.world_size:
+        raise ValueError(f"--batch-size {args.batch_size} does not divide among {info.world_size} processes")
+    model.set_normalization(torch.from_numpy(mean), torch.from_numpy(std))
+    norm_train = [(c - mean) / std for c in train]
+    sampler = EpochSampler(len(train), args.batch_size, args.seed)
+
+    def get_batch(step: int) -> torch.Tensor:
+        idx = sampler.indices(step)
+        rng = sampler.rng(step)
+        starts = [int(rng.integers(0, len(norm_train[i]) - args.window + 1)) for i in idx]
+        windows = np.stack([norm_train[i][s : s + args.window] for i, s in zip(idx, starts, strict=True)])
+        return torch.from_numpy(shard(windows, info.rank, info.world_size)).to(info.device)
+
+    def loss_fn(m: torch.nn.Module, x: torch.Tensor):
+        x_rec, commit, perplexity = m(x)
+        loss, parts = vq_loss(x_rec, x, commit, args.commit, args.positions_weight)
+        q = model.quantizer
+        parts["perplexity"] = perplexity.detach()
+        parts["usage"] = (q.last_code_count > 0).float().mean()  # codes hit by this (global) batch
+        parts["alive"] = (q.code_count >= 1.0).float().mean()  # codes kept by the EMA, not reset
+        return loss, parts
+
+    val_norm = [torch.from_numpy((c[: len(c) - len(c) % fpt] - mean) / std) for c in val]
+
+    def validate(m: VQVAE, step: int) -> dict[str, float]:
+        return validation_metrics(m, val_norm, skeleton, info.device)
+
+    config = LoopConfig(
+        total_steps=args.steps,
+        lr=args.lr,
+        betas=(0.9, 0.99),
+        weight_decay=0.0,
+        schedule="step",
+        warmup_steps=args.warmup,
+        milestones=tuple(args.milestones),
+        gamma=args.gamma,
+        ema_decay=args.ema_decay,
+        log_every=args.log_every,
+        val_every=args.val_every if val_norm else 0,
+        ckpt_every=args.ckpt_every,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
+    result = fit(
+        model,
+        loss_fn,
+        get_batch,
+        config,
+        args.out,
+        info=info,
+        validate=validate,
+        resume=args.resume,
+        stop_after=args.stop_after,
+    )
+    return _finish(result, model, Path(args.out), config, info)
+
+
+def _finish(result: FitResult, model: VQVAE, out: Path, config: LoopConfig, info: ddp.DistInfo) -> int:
+    if not info.is_main:
+        return 0
+    summary = ", ".join(f"{k} {v:.4g}" for k, v in sorted(result.metrics.items()))
+    if result.interrupted or result.step < config.total_steps:
+        print(f"train-vq: stopped at step {result.step}/{config.total_steps}; continue with --resume ({summary})")
+        return 130 if result.interrupted else 0
+    model.save_pretrained(out / "model")
+    print(f"train-vq: {result.step} steps done; model in {out / 'model'} ({summary})")
+    return 0

@@ -1,0 +1,46 @@
+"""Validation of a VQ-VAE: reconstruct whole clips, measure features, joints and code use."""
+
+from __future__ import annotations
+
+import torch
+
+from mdd_core.representation import features_to_joints_torch
+from mdd_core.vq.model import VQVAE
+
+
+def mpjpe_mm(pred: torch.Tensor, gt: torch.Tensor) -> tuple[float, float]:
+    """(root-aligned MPJPE as MoMask computes it, global MPJPE) in mm for joints (..., J, 3) in metres."""
+    aligned = (pred - pred[..., :1, :]) - (gt - gt[..., :1, :])
+    return float(aligned.norm(dim=-1).mean()) * 1000.0, float((pred - gt).norm(dim=-1).mean()) * 1000.0
+
+
+@torch.no_grad()
+def validation_metrics(
+    model: VQVAE, clips: list[torch.Tensor], skeleton: str, device: torch.device, batch: int = 32
+) -> dict[str, float]:
+    """Reconstruct normalised val clips (each at its own length, multiple of 4) and measure them."""
+    order = sorted(range(len(clips)), key=lambda i: len(clips[i]))
+    n_frames, aligned, glob, rec = 0, 0.0, 0.0, 0.0
+    counts = torch.zeros(model.config.nb_code)
+    for k in range(0, len(order), batch):
+        group = [clips[i] for i in order[k : k + batch]]
+        lengths = torch.tensor([len(c) for c in group])
+        x = torch.nn.utils.rnn.pad_sequence(group, batch_first=True).to(device)
+        tokens = model.encode(x, lengths)
+        x_rec = model.decode(tokens, lengths)
+        valid = tokens[tokens >= 0]
+        counts += torch.bincount(valid.cpu(), minlength=model.config.nb_code).float()
+        for j, n in enumerate(lengths.tolist()):
+            rec += float(torch.nn.functional.smooth_l1_loss(x_rec[j, :n], x[j, :n])) * n
+            pred = features_to_joints_torch(model.denormalize(x_rec[j, :n]), skeleton)
+            gt = features_to_joints_torch(model.denormalize(x[j, :n]), skeleton)
+            a, g = mpjpe_mm(pred, gt)
+            aligned, glob, n_frames = aligned + a * n, glob + g * n, n_frames + n
+    p = counts / counts.sum().clamp_min(1)
+    return {
+        "val/mpjpe_mm": aligned / max(n_frames, 1),
+        "val/mpjpe_global_mm": glob / max(n_frames, 1),
+        "val/rec": rec / max(n_frames, 1),
+        "val/perplexity": float(torch.exp(-(p * torch.log(p + 1e-7)).sum())),
+        "val/usage": float((counts > 0).float().mean()),
+    }

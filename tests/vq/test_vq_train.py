@@ -1,0 +1,92 @@
+import argparse
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+from vq_helpers import tiny_config
+
+from mdd_core.data.humanml3d import HumanML3DFolder
+from mdd_core.errors import DatasetError
+from mdd_core.training.logging import read_metrics
+from mdd_core.vq import train
+from mdd_core.vq.model import VQVAE
+from mdd_core.vq.validation import mpjpe_mm
+
+
+def _args(data, out, tmp_path, *extra):
+    cfg = tmp_path / "tiny.json"
+    if not cfg.exists():
+        tiny_config().save(cfg)
+    p = argparse.ArgumentParser()
+    train.add_arguments(p)
+    base = ["--data", str(data), "--out", str(out), "--config", str(cfg), "--batch-size", "8", "--steps", "20",
+            "--warmup", "5", "--milestones", "15", "--val-every", "10", "--ckpt-every", "10", "--log-every", "5",
+            "--no-progress", "--device", "cpu"]  # fmt: skip
+    return p.parse_args([*base, *extra])
+
+
+def test_train_vq_end_to_end(synthetic_dataset, tmp_path, capsys):
+    assert train.run(_args(synthetic_dataset, tmp_path / "run", tmp_path, "--lr", "3e-3")) == 0
+    model = VQVAE.from_pretrained(tmp_path / "run" / "model")
+    mean, std = HumanML3DFolder(synthetic_dataset).mean_std()
+    assert np.allclose(model.mean.numpy(), mean) and np.allclose(model.std.numpy(), std)
+    rows = read_metrics(tmp_path / "run" / "metrics.jsonl")
+    val = [r for r in rows if "val/mpjpe_mm" in r]
+    assert [r["step"] for r in val] == [10, 20]
+    assert all(np.isfinite(r["val/mpjpe_mm"]) and r["val/mpjpe_mm"] > 0 for r in val)
+    train_rows = [r for r in rows if "loss" in r]
+    assert {"rec", "commit", "positions", "perplexity", "usage", "alive", "lr"} <= set(train_rows[-1])
+    assert train_rows[-1]["loss"] < train_rows[0]["loss"]
+    assert "20 steps done" in capsys.readouterr().out
+
+
+def test_train_vq_stop_and_resume_equals_straight(synthetic_dataset, tmp_path):
+    assert train.run(_args(synthetic_dataset, tmp_path / "a", tmp_path)) == 0
+    assert train.run(_args(synthetic_dataset, tmp_path / "b", tmp_path, "--stop-after", "10")) == 0
+    assert not (tmp_path / "b" / "model").exists()
+    assert train.run(_args(synthetic_dataset, tmp_path / "b", tmp_path, "--resume")) == 0
+    a = VQVAE.from_pretrained(tmp_path / "a" / "model").state_dict()
+    b = VQVAE.from_pretrained(tmp_path / "b" / "model").state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_codebook_usage_stays_high_on_synthetic_data(synthetic_dataset, tmp_path):
+    """EMA + reset keep most codes in use; switch to real data with MDD_TEST_CMU_DATASET (below)."""
+    assert train.run(_args(synthetic_dataset, tmp_path / "run", tmp_path, "--steps", "40")) == 0
+    last = [r for r in read_metrics(tmp_path / "run" / "metrics.jsonl") if "perplexity" in r][-1]
+    # 8 windows x 16 tokens = 128 vectors a batch over 32 codes
+    assert last["perplexity"] > 8 and last["alive"] > 0.5
+
+
+@pytest.mark.skipif(
+    not os.environ.get("MDD_TEST_CMU_DATASET"),
+    reason="set MDD_TEST_CMU_DATASET to a CMU dataset folder in HumanML3D layout (built by `mdd corpus`)",
+)
+def test_codebook_usage_stays_high_on_real_cmu_data(tmp_path):
+    data = os.environ["MDD_TEST_CMU_DATASET"]
+    args = _args(data, tmp_path / "run", tmp_path, "--steps", "60", "--batch-size", "32", "--val-clips", "32",
+                 "--val-every", "60", "--ckpt-every", "60")  # fmt: skip
+    assert train.run(args) == 0
+    rows = read_metrics(tmp_path / "run" / "metrics.jsonl")
+    last = [r for r in rows if "perplexity" in r][-1]
+    assert last["perplexity"] > 10 and last["alive"] > 0.5, json.dumps(last)
+
+
+def test_mpjpe_definitions():
+    gt = torch.zeros(5, 22, 3)
+    pred = gt.clone()
+    pred[:, 3, 0] = 0.010  # one joint 10 mm off
+    aligned, glob = mpjpe_mm(pred, gt)
+    assert np.isclose(aligned, 10 / 22) and np.isclose(glob, 10 / 22)
+    aligned, glob = mpjpe_mm(gt + torch.tensor([0.1, 0.0, 0.0]), gt)  # a global shift
+    assert np.isclose(aligned, 0, atol=1e-6) and np.isclose(glob, 100)
+
+
+def test_errors_name_the_input(synthetic_dataset, tmp_path):
+    with pytest.raises(DatasetError, match="no train clip"):
+        train.run(_args(synthetic_dataset, tmp_path / "r", tmp_path, "--window", "400"))
+    tiny_config(input_dim=251).save(tmp_path / "kit.json")
+    with pytest.raises(ValueError, match="input_dim 251"):
+        train.run(_args(synthetic_dataset, tmp_path / "r", tmp_path, "--config", str(tmp_path / "kit.json")))
