@@ -178,9 +178,18 @@ def _tag(captions: list[tuple[str, Caption]]) -> list[tuple[str, Caption]]:
 
 
 def build_cmu_corpus(
-    data_root: Path, out: Path, *, overwrite: bool = False, mirror: bool = True, limit: int | None = None
+    data_root: Path,
+    out: Path,
+    *,
+    overwrite: bool = False,
+    mirror: bool = True,
+    limit: int | None = None,
+    takes_per_subject: int | None = None,
 ) -> dict:
-    """Build the CMU corpus from ``data_root`` (holding ``cmu/`` and the caption tables, or a bare CMU copy)."""
+    """Build the CMU corpus from ``data_root`` (holding ``cmu/`` and the caption tables, or a bare CMU copy).
+
+    ``limit`` keeps the first N takes, ``takes_per_subject`` the first N takes of every subject
+    (quick builds for checks and tests that still have several subjects to split)."""
     from mdd_core.representation import features_to_joints, joints_to_features, mirror_joints
 
     cmu_root = data_root / "cmu" if (data_root / "cmu").is_dir() else data_root
@@ -188,6 +197,14 @@ def build_cmu_corpus(
     takes = discover_takes(cmu_root)
     if not takes:
         raise DatasetError(f"{cmu_root}: no CMU takes (NN_NN.amc / .bvh, optionally .xz) found")
+    if takes_per_subject:
+        seen: Counter = Counter()
+        kept = {}
+        for trial, take in takes.items():
+            if seen[take.subject] < takes_per_subject:
+                kept[trial] = take
+                seen[take.subject] += 1
+        takes = kept
     if limit:
         takes = dict(list(takes.items())[:limit])
 
@@ -382,6 +399,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     parser.add_argument("--no-mirror", action="store_true", help="do not add mirrored 'M' copies")
     parser.add_argument("--limit", type=int, default=None, help="only the first N takes (for quick checks)")
+    parser.add_argument("--takes-per-subject", type=int, default=None, help="only the first N takes of each subject")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -393,8 +411,9 @@ def run(args: argparse.Namespace) -> int:
         print("note: the Bandai Namco corpus is CC BY-NC 4.0; a model trained on it is non-commercial", file=sys.stderr)
     else:
         result = build_cmu_corpus(
-            args.data, args.out, overwrite=args.overwrite, mirror=not args.no_mirror, limit=args.limit
-        )
+            args.data, args.out, overwrite=args.overwrite, mirror=not args.no_mirror, limit=args.limit,
+            takes_per_subject=args.takes_per_subject,
+        )  # fmt: skip
     for line in result["failures"]:
         print(f"failed: {line}", file=sys.stderr)
     stats = result["statistics"]

@@ -1,6 +1,5 @@
 import argparse
 import json
-import os
 
 import numpy as np
 import pytest
@@ -53,25 +52,26 @@ def test_train_vq_stop_and_resume_equals_straight(synthetic_dataset, tmp_path):
 
 
 def test_codebook_usage_stays_high_on_synthetic_data(synthetic_dataset, tmp_path):
-    """EMA + reset keep most codes in use; switch to real data with MDD_TEST_CMU_DATASET (below)."""
+    """EMA + reset keep most codes in use (real CMU data: the next test)."""
     assert train.run(_args(synthetic_dataset, tmp_path / "run", tmp_path, "--steps", "40")) == 0
     last = [r for r in read_metrics(tmp_path / "run" / "metrics.jsonl") if "perplexity" in r][-1]
     # 8 windows x 16 tokens = 128 vectors a batch over 32 codes
     assert last["perplexity"] > 8 and last["alive"] > 0.5
 
 
-@pytest.mark.skipif(
-    not os.environ.get("MDD_TEST_CMU_DATASET"),
-    reason="set MDD_TEST_CMU_DATASET to a CMU dataset folder in HumanML3D layout (built by `mdd corpus`)",
-)
-def test_codebook_usage_stays_high_on_real_cmu_data(tmp_path):
-    data = os.environ["MDD_TEST_CMU_DATASET"]
-    args = _args(data, tmp_path / "run", tmp_path, "--steps", "60", "--batch-size", "32", "--val-clips", "32",
+
+
+def test_codebook_usage_stays_high_on_real_cmu_data(cmu_corpus, tmp_path):
+    """EMA + dead-code reset on real CMU motion: after a short run every code is alive and the
+    batch perplexity uses a good share of the codebook (32 codes here)."""
+    args = _args(cmu_corpus, tmp_path / "run", tmp_path, "--steps", "60", "--batch-size", "32", "--val-clips", "16",
                  "--val-every", "60", "--ckpt-every", "60")  # fmt: skip
     assert train.run(args) == 0
     rows = read_metrics(tmp_path / "run" / "metrics.jsonl")
     last = [r for r in rows if "perplexity" in r][-1]
-    assert last["perplexity"] > 10 and last["alive"] > 0.5, json.dumps(last)
+    assert last["alive"] >= 0.9 and last["perplexity"] > 32 / 4, json.dumps(last)
+    val = [r for r in rows if any(k.startswith("val") for k in r)]
+    assert val, "validation (MPJPE on recovered joints) did not run"
 
 
 def test_mpjpe_definitions():
