@@ -95,9 +95,12 @@ def run(args: argparse.Namespace) -> int:
     except re.error as exc:
         raise DatasetError(f"--subject-regex {args.subject_regex!r}: {exc}") from None
 
-    loaded, failures = {}, []
+    loaded, failures, skipped = {}, [], []
     for path in tqdm(files, desc="importing", unit="file"):
         stem = _stem(path)
+        if stem in loaded:  # the same take in another form: one take per name
+            skipped.append(f"{path}: same name as {loaded[stem][0]}, skipped")
+            continue
         try:
             if args.require_captions and stem not in captions:
                 raise DatasetError(f"{path}: no caption for {stem!r} in {args.captions}")
@@ -140,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
     except BaseException:
         writer.abort()
         raise
+    for line in skipped:
+        print(f"note: {line}", file=sys.stderr)
     for line in failures:
         print(f"failed: {line}", file=sys.stderr)
     n = sum(len(v) for v in writer.splits.values())
