@@ -1,0 +1,134 @@
+"""Export an animated armature with Blender's own BVH, FBX and USD exporters (BLENDER.md §7).
+
+Each export writes to a temporary file next to the target and renames it, so a failed
+export leaves no half-written file. The selection, active object, frame range, current
+frame and active sample are restored afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import bpy
+
+from .keying import activate_sample
+
+__all__ = ["FORMATS", "export_motion", "format_of"]
+
+FORMATS = {".bvh": "BVH", ".fbx": "FBX", ".usd": "USD", ".usda": "USD", ".usdc": "USD"}
+
+
+def format_of(path: str | os.PathLike[str]) -> str:
+    """'BVH', 'FBX' or 'USD' from a file name; ValueError naming the path otherwise."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in FORMATS:
+        raise ValueError(f"{os.fspath(path)}: unknown export format {suffix!r}; use one of {', '.join(FORMATS)}")
+    return FORMATS[suffix]
+
+
+@contextlib.contextmanager
+def _exporting(obj: bpy.types.Object, scene: bpy.types.Scene, frames: tuple[int, int],
+               sample: bpy.types.Action | None) -> Iterator[None]:  # fmt: skip
+    """Only ``obj`` selected and active, the scene on ``frames``, ``sample`` shown; all restored on exit."""
+    view_layer = bpy.context.view_layer
+    selected = [o for o in view_layer.objects if o.select_get()]
+    active = view_layer.objects.active
+    old = (scene.frame_start, scene.frame_end, scene.frame_current)
+    ad = obj.animation_data
+    old_action = ad.action if ad is not None else None
+    old_slot = ad.action_slot if ad is not None and hasattr(ad, "action_slot") else None
+    old_mutes = [tr.mute for tr in ad.nla_tracks] if ad is not None else []
+    try:
+        for o in selected:
+            o.select_set(False)
+        obj.select_set(True)
+        view_layer.objects.active = obj
+        if sample is not None:
+            activate_sample(obj, sample)
+        scene.frame_start, scene.frame_end = frames
+        scene.frame_set(frames[0])  # USD writes the current pose as restTransforms
+        yield
+    finally:
+        if ad is not None:
+            for tr, mute in zip(ad.nla_tracks, old_mutes, strict=False):
+                tr.mute = mute
+            if ad.action != old_action:
+                ad.action = old_action
+            if old_slot is not None and ad.action_slot != old_slot:
+                ad.action_slot = old_slot
+        obj.select_set(False)
+        for o in selected:
+            o.select_set(True)
+        view_layer.objects.active = active
+        scene.frame_start, scene.frame_end = old[0], old[1]
+        scene.frame_set(old[2])
+
+
+def _write(kind: str, tmp: str, frames: tuple[int, int], y_up: bool) -> None:
+    if kind == "BVH":
+        result = bpy.ops.export_anim.bvh(
+            filepath=tmp, frame_start=frames[0], frame_end=frames[1], rotate_mode="NATIVE",
+            root_transform_only=False, global_scale=1.0,
+        )  # fmt: skip
+    elif kind == "FBX":
+        result = bpy.ops.export_scene.fbx(
+            filepath=tmp, use_selection=True, object_types={"ARMATURE"}, bake_anim=True,
+            bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False, bake_anim_step=1.0,
+            bake_anim_simplify_factor=0.0, bake_anim_force_startend_keying=True, add_leaf_bones=False,
+        )  # fmt: skip
+    else:
+        options = dict(
+            filepath=tmp, selected_objects_only=True, export_animation=True, export_armatures=True,
+            only_deform_bones=False, export_materials=False, evaluation_mode="RENDER",
+        )  # fmt: skip
+        if y_up:
+            options.update(convert_orientation=True, export_global_forward_selection="NEGATIVE_Z",
+                           export_global_up_selection="Y")  # fmt: skip
+        result = bpy.ops.wm.usd_export(**options)
+    if "FINISHED" not in result:
+        raise RuntimeError(f"Blender's {kind} exporter returned {sorted(result)}")
+
+
+def export_motion(
+    obj: bpy.types.Object,
+    path: str | os.PathLike[str],
+    *,
+    scene: bpy.types.Scene | None = None,
+    frame_range: tuple[int, int] | None = None,
+    sample: bpy.types.Action | None = None,
+    y_up: bool = False,
+    report: Callable[..., object] | None = None,
+) -> Path:
+    """Write ``obj``'s animation to ``path`` (.bvh, .fbx, .usd/.usda/.usdc) and return the path.
+
+    ``frame_range`` defaults to the scene's; ``sample`` (an action from ``key_motion``)
+    exports that sample instead of the one shown. ``y_up`` writes USD with Y up (BVH is
+    always in Blender's axes, FBX always Y up). USD files carry 20 time codes per second
+    when the scene runs at 20 fps.
+    """
+    scene = scene or bpy.context.scene
+    out = Path(path)
+    kind = format_of(out)
+    if obj is None or obj.type != "ARMATURE":
+        raise ValueError(f"{out}: nothing to export, {getattr(obj, 'name', obj)!r} is not an armature")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"{out}: folder {out.parent} does not exist")
+    frames = frame_range or (scene.frame_start, scene.frame_end)
+    if frames[1] < frames[0]:
+        raise ValueError(f"frame_range: end {frames[1]} is before start {frames[0]}")
+    tmp = out.with_name(f".{out.stem}.tmp-{uuid.uuid4().hex[:8]}{out.suffix}")
+    try:
+        with _exporting(obj, scene, (int(frames[0]), int(frames[1])), sample):
+            _write(kind, str(tmp), frames, y_up)
+        if not tmp.is_file() or tmp.stat().st_size == 0:
+            raise RuntimeError(f"{out}: Blender's {kind} exporter wrote nothing")
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    if report is not None:
+        report({"INFO"}, f"Exported {obj.name!r} to {out}")
+    return out

@@ -1,0 +1,197 @@
+"""Operators: poll, gather the settings, call the plain functions, report."""
+
+from __future__ import annotations
+
+import traceback
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy.props import StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+from . import export, posemath
+from .generate import GenerateRequest, ModelUnavailableError, find_generate_fn, generate_into_scene
+from .keying import activate_sample, key_motion
+from .properties import addon_name, bone_mapping, length_frames
+from .retarget import guess_mapping, retarget_motion
+from .rig import build_rig, is_smpl_rig
+
+__all__ = ["MDD_OT_generate", "MDD_OT_create_rig", "MDD_OT_import_joints", "MDD_OT_export_motion",
+           "MDD_OT_activate_sample", "MDD_OT_fill_bone_map", "classes"]  # fmt: skip
+
+_EXPECTED = (ValueError, OSError, RuntimeError, ModelUnavailableError)
+
+
+def _prefs(context: bpy.types.Context) -> object | None:
+    addon = context.preferences.addons.get(addon_name())
+    return addon.preferences if addon is not None else None
+
+
+def _fail(op: bpy.types.Operator, err: BaseException) -> set[str]:
+    traceback.print_exc()
+    op.report({"ERROR"}, str(err))
+    return {"CANCELLED"}
+
+
+def _keyer(context: bpy.types.Context):
+    """``key_motion`` for SMPL-22 rigs, else ``retarget_motion`` with the panel's bone map and foot lock."""
+    s = context.scene.mdd
+
+    def key(obj, joints, **kw):
+        if is_smpl_rig(obj):
+            return key_motion(obj, joints, **kw)
+        return retarget_motion(obj, joints, mapping=bone_mapping(s), foot_lock=s.foot_lock, **kw)
+
+    return key
+
+
+class MDD_OT_generate(bpy.types.Operator):
+    """Generate motions from the prompt and key each onto its own action and NLA track"""
+
+    bl_idname = "mdd.generate"
+    bl_label = "Generate"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return context.scene is not None and bool(context.scene.mdd.prompt.strip())
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        s = context.scene.mdd
+        prefs = _prefs(context)
+        request = GenerateRequest(prompt=s.prompt, length=length_frames(s), samples=s.samples,
+                                  scale=s.guidance_scale, steps=s.steps, seed=s.seed, in_place=s.in_place)  # fmt: skip
+        try:
+            request.check()
+            fn = find_generate_fn(getattr(prefs, "model_dir", ""), getattr(prefs, "device", "CPU"))
+            keyed = generate_into_scene(context.scene, request, fn, target=s.target, keyer=_keyer(context),
+                                        report=self.report)  # fmt: skip
+        except _EXPECTED as err:
+            return _fail(self, err)
+        s.target = keyed.obj
+        return {"FINISHED"}
+
+
+class MDD_OT_create_rig(bpy.types.Operator):
+    """Create an SMPL-22 armature from the skeleton template (T-pose, template bone lengths)"""
+
+    bl_idname = "mdd.create_rig"
+    bl_label = "Create SMPL-22 Rig"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        try:
+            obj = build_rig(context.scene, report=self.report)
+        except _EXPECTED as err:
+            return _fail(self, err)
+        context.scene.mdd.target = obj
+        return {"FINISHED"}
+
+
+class MDD_OT_import_joints(bpy.types.Operator, ImportHelper):
+    """Key joint positions from a .npy file ((T, 22, 3) or (S, T, 22, 3), metres, Y up, 20 fps)"""
+
+    bl_idname = "mdd.import_joints"
+    bl_label = "Import Joints (.npy)"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".npy"
+    filter_glob: StringProperty(default="*.npy", options={"HIDDEN"})
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        s = context.scene.mdd
+        path = Path(self.filepath)
+        created = None
+        try:
+            joints = posemath.check_joints(np.load(path, allow_pickle=False), name=str(path))
+            target = s.target
+            if target is None:
+                created = target = build_rig(context.scene, posemath.fit_rest_joints(joints))
+            _keyer(context)(target, joints, name=path.stem, scene=context.scene, in_place=s.in_place,
+                            report=self.report)  # fmt: skip
+        except _EXPECTED as err:
+            if created is not None:
+                arm = created.data
+                bpy.data.objects.remove(created)
+                bpy.data.armatures.remove(arm)
+            return _fail(self, err)
+        s.target = target
+        return {"FINISHED"}
+
+
+class MDD_OT_export_motion(bpy.types.Operator, ExportHelper):
+    """Export the target armature's shown sample as BVH, FBX or USD (by file extension)"""
+
+    bl_idname = "mdd.export_motion"
+    bl_label = "Export Motion"
+
+    filename_ext = ".fbx"
+    check_extension = False  # the extension picks the format
+    filter_glob: StringProperty(default="*.bvh;*.fbx;*.usd;*.usda;*.usdc", options={"HIDDEN"})
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        obj = context.scene.mdd.target or context.active_object
+        return obj is not None and obj.type == "ARMATURE"
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        obj = context.scene.mdd.target or context.active_object
+        try:
+            export.export_motion(obj, self.filepath, scene=context.scene, report=self.report)
+        except _EXPECTED as err:
+            return _fail(self, err)
+        return {"FINISHED"}
+
+
+class MDD_OT_activate_sample(bpy.types.Operator):
+    """Show one generated sample: make its action active and unmute only its NLA track"""
+
+    bl_idname = "mdd.activate_sample"
+    bl_label = "Show Sample"
+    bl_options = {"REGISTER", "UNDO"}
+
+    action: StringProperty(name="Action", description="Name of the sample's action")
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        obj = context.scene.mdd.target or context.active_object
+        act = bpy.data.actions.get(self.action)
+        if obj is None or act is None:
+            self.report({"ERROR"}, f"No armature or no action named {self.action!r}")
+            return {"CANCELLED"}
+        try:
+            activate_sample(obj, act)
+        except _EXPECTED as err:
+            return _fail(self, err)
+        return {"FINISHED"}
+
+
+class MDD_OT_fill_bone_map(bpy.types.Operator):
+    """Fill the bone map from the target's bone names (Mixamo, Rigify); edit the rows afterwards"""
+
+    bl_idname = "mdd.fill_bone_map"
+    bl_label = "Fill Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        t = context.scene.mdd.target
+        return t is not None and t.type == "ARMATURE"
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        s = context.scene.mdd
+        preset, found = guess_mapping(s.target, s.preset)
+        s.bone_map.clear()
+        for joint in posemath.JOINT_NAMES:
+            row = s.bone_map.add()
+            row.joint, row.bone = joint, found.get(joint, "")
+        missing = [j for j in posemath.JOINT_NAMES if j not in found]
+        if missing:
+            self.report({"WARNING"}, f"{preset}: no bone found for {', '.join(missing)}; fill them in")
+        else:
+            self.report({"INFO"}, f"{preset}: all 22 joints mapped")
+        return {"FINISHED"}
+
+
+classes = (MDD_OT_generate, MDD_OT_create_rig, MDD_OT_import_joints, MDD_OT_export_motion, MDD_OT_activate_sample,
+           MDD_OT_fill_bone_map)  # fmt: skip

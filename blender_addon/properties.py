@@ -1,0 +1,122 @@
+"""Scene settings (``Scene.mdd``) and add-on preferences. No ``bpy.data`` writes here."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+from .keying import FPS
+
+__all__ = ["MDD_PG_bone_pair", "MDD_PG_settings", "MDD_AddonPreferences", "classes", "length_frames", "addon_name",
+           "bone_mapping"]  # fmt: skip
+
+MIN_FRAMES, MAX_FRAMES, FRAMES_PER_TOKEN = 40, 196, 4  # SPEC §8: 40..196 frames, a multiple of 4
+
+
+def addon_name() -> str:
+    """The add-on's module name: ``blender_addon`` on the legacy path, ``bl_ext.<repo>.<id>`` as an extension."""
+    return __package__
+
+
+def _is_armature(_self: object, obj: bpy.types.Object) -> bool:
+    return obj.type == "ARMATURE"
+
+
+class MDD_PG_bone_pair(bpy.types.PropertyGroup):
+    """One row of the retargeting map: an SMPL joint and the target bone that follows it."""
+
+    joint: StringProperty(name="Joint", description="SMPL-22 joint")
+    bone: StringProperty(name="Bone", description="Bone of the target armature that follows this joint")
+
+
+class MDD_PG_settings(bpy.types.PropertyGroup):
+    """What the panel's Generate button uses."""
+
+    prompt: StringProperty(name="Prompt", description="Text describing the motion", default="a person walks forward")
+    length_unit: EnumProperty(
+        name="Length in",
+        description="Give the motion's length in seconds or in frames (20 fps)",
+        items=(("SECONDS", "Seconds", "Length in seconds"), ("FRAMES", "Frames", "Length in frames at 20 fps")),
+        default="SECONDS",
+    )
+    length_seconds: FloatProperty(
+        name="Length", description="Motion length in seconds (2 to 9.8 s at 20 fps)",
+        min=MIN_FRAMES / FPS, max=MAX_FRAMES / FPS, default=4.0, step=20, precision=1, unit="TIME_ABSOLUTE",
+    )  # fmt: skip
+    length_frames: IntProperty(
+        name="Frames", description="Motion length in frames at 20 fps (40 to 196, rounded to a multiple of 4)",
+        min=MIN_FRAMES, max=MAX_FRAMES, default=80, step=4,
+    )  # fmt: skip
+    guidance_scale: FloatProperty(
+        name="Guidance", description="Classifier-free guidance scale s (0 = plain conditional sampling)",
+        min=0.0, soft_max=10.0, max=50.0, default=4.0,
+    )  # fmt: skip
+    samples: IntProperty(name="Samples", description="How many variations to generate", min=1, max=16, default=3)
+    seed: IntProperty(name="Seed", description="Random seed; the same seed repeats the result", min=0, default=0)
+    steps: IntProperty(name="Steps", description="Diffusion sampling steps (fewer is faster)", min=1, max=100,
+                       default=100)  # fmt: skip
+    target: PointerProperty(
+        name="Target", type=bpy.types.Object, poll=_is_armature,
+        description="Armature to animate; leave empty to create an SMPL-22 rig",
+    )  # fmt: skip
+    in_place: BoolProperty(name="In place", description="Remove the horizontal root motion", default=False)
+    preset: EnumProperty(
+        name="Bone names", description="Which names to look for when filling the bone map",
+        items=(("AUTO", "Auto", "The preset matching most bones"), ("MIXAMO", "Mixamo", "mixamorig:Hips, ..."),
+               ("RIGIFY", "Rigify", "Rigify metarig names: spine, thigh.L, ...")),
+        default="AUTO",
+    )  # fmt: skip
+    bone_map: CollectionProperty(
+        type=MDD_PG_bone_pair, name="Bone map", description="SMPL joint -> target bone, for non-SMPL armatures"
+    )
+    foot_lock: BoolProperty(name="Foot lock", description="Pin feet in contact when retargeting", default=True)
+
+
+class MDD_AddonPreferences(bpy.types.AddonPreferences):
+    """Where the model is and what runs it."""
+
+    bl_idname = __package__
+
+    model_dir: StringProperty(
+        name="Model folder", subtype="DIR_PATH", default="",
+        description="Folder of an MDD pipeline (model_index.json and its components)",
+    )  # fmt: skip
+    device: EnumProperty(
+        name="Device", description="Where the model runs",
+        items=(("CPU", "CPU", "Run on the CPU"), ("GPU", "GPU", "Run on a CUDA GPU when one is available")),
+        default="CPU",
+    )  # fmt: skip
+    worker_python: StringProperty(
+        name="Worker Python", subtype="FILE_PATH", default="",
+        description="Python interpreter with mdd_core and torch, used when Blender's own Python cannot run the model",
+    )  # fmt: skip
+
+    def draw(self, _context: bpy.types.Context) -> None:
+        col = self.layout.column()
+        col.prop(self, "model_dir")
+        col.prop(self, "device")
+        col.prop(self, "worker_python")
+
+
+def length_frames(settings: MDD_PG_settings) -> int:
+    """The requested length in frames: 40..196, rounded to the nearest multiple of 4."""
+    raw = settings.length_frames if settings.length_unit == "FRAMES" else round(settings.length_seconds * FPS)
+    n = FRAMES_PER_TOKEN * round(raw / FRAMES_PER_TOKEN)
+    return int(min(MAX_FRAMES, max(MIN_FRAMES, n)))
+
+
+def bone_mapping(settings: MDD_PG_settings) -> dict[str, str] | None:
+    """The bone map as a dict (None when it is empty: then a preset is guessed)."""
+    rows = {row.joint: row.bone for row in settings.bone_map}
+    return rows or None
+
+
+classes = (MDD_PG_bone_pair, MDD_PG_settings, MDD_AddonPreferences)

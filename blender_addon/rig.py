@@ -1,0 +1,125 @@
+"""Build an SMPL-22 armature and read any SMPL-22 armature's rest for the solver.
+
+Bones are named after the joints (``mdd_core.skeleton.SMPL22_JOINT_NAMES``): head = joint,
+tail = primary child (pelvis -> spine1, spine3 -> neck), leaf bones (feet, head, wrists)
+continue their incoming segment. Bones are unconnected, so only their rotations (and the
+root's location) need keys. Rolls are fixed by a hint (forward for vertical bones, up
+for the others), so every bone's twist axis is well defined.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import bpy
+import numpy as np
+
+from . import posemath as pm
+
+__all__ = ["template_rest_joints", "build_rig", "rest_pose_of", "is_smpl_rig", "RIG_TAG"]
+
+RIG_TAG = "mdd_smpl22"  # ID property on rigs this add-on builds
+
+
+def template_rest_joints() -> np.ndarray:
+    """The project's skeleton template as a T-pose (22, 3), Y up: its bone lengths, T-pose directions."""
+    from mdd_core.representation import default_target_joints
+
+    return pm.tpose_rest_joints(pm.bone_lengths(default_target_joints()))
+
+
+def _roll_hint(direction: np.ndarray) -> np.ndarray:
+    """Where a bone's local Z should point (Blender axes): forward (-Y) for vertical bones, else up (+Z)."""
+    return np.array([0.0, -1.0, 0.0]) if abs(direction[2]) > 0.7 else np.array([0.0, 0.0, 1.0])
+
+
+def build_rig(
+    scene: bpy.types.Scene,
+    rest_joints: np.ndarray | None = None,
+    *,
+    name: str = "SMPL22",
+    collection: bpy.types.Collection | None = None,
+    report: Callable[..., object] | None = None,
+) -> bpy.types.Object:
+    """A new armature object with SMPL-22 bones at ``rest_joints`` ((22, 3), Y up, metres).
+
+    ``rest_joints=None`` uses the skeleton template (``template_rest_joints``). The object is
+    linked to ``collection`` (default: the scene's master collection). The active object
+    and mode are restored afterwards; on an error nothing new is left in ``bpy.data``.
+    """
+    rest_y = template_rest_joints() if rest_joints is None else np.asarray(rest_joints, dtype=np.float64)
+    if rest_y.shape != (pm.NUM_JOINTS, 3) or not np.isfinite(rest_y).all():
+        raise ValueError(f"rest_joints: expected a finite (22, 3) array, got shape {rest_y.shape}")
+    if np.any(pm.bone_lengths(rest_y)[1:] < 1e-4):
+        raise ValueError("rest_joints: some bones are shorter than 0.1 mm")
+    heads = pm.to_blender(rest_y)
+    view_layer = bpy.context.view_layer
+    prev_active = view_layer.objects.active
+    prev_mode = bpy.context.object.mode if bpy.context.object else "OBJECT"
+    if prev_mode != "OBJECT":
+        bpy.ops.object.mode_set(mode="OBJECT")
+    arm = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, arm)
+    try:
+        (collection or scene.collection).objects.link(obj)
+        view_layer.objects.active = obj
+        bpy.ops.object.mode_set(mode="EDIT")
+        ebs = []
+        for j, bone_name in enumerate(pm.JOINT_NAMES):
+            eb = arm.edit_bones.new(bone_name)
+            child = int(pm.PRIMARY_CHILD[j])
+            tail = heads[child] if child >= 0 else pm.to_blender(pm.leaf_tail(rest_y, j))
+            eb.head, eb.tail = heads[j].tolist(), tail.tolist()
+            eb.align_roll(_roll_hint((tail - heads[j]) / np.linalg.norm(tail - heads[j])).tolist())
+            ebs.append(eb)
+        for j, eb in enumerate(ebs):
+            if pm.PARENTS[j] >= 0:
+                eb.parent = ebs[pm.PARENTS[j]]
+                eb.use_connect = False
+        bpy.ops.object.mode_set(mode="OBJECT")
+        for pb in obj.pose.bones:
+            pb.rotation_mode = "QUATERNION"
+        arm.display_type = "STICK"
+        obj[RIG_TAG] = 1
+    except BaseException:
+        if obj.mode != "OBJECT":
+            bpy.ops.object.mode_set(mode="OBJECT")
+        bpy.data.objects.remove(obj)
+        bpy.data.armatures.remove(arm)
+        view_layer.objects.active = prev_active
+        raise
+    view_layer.objects.active = prev_active if prev_active is not None else obj
+    if prev_mode != "OBJECT" and view_layer.objects.active is not None:
+        bpy.ops.object.mode_set(mode=prev_mode)
+    if report is not None:
+        report({"INFO"}, f"Built SMPL-22 rig {obj.name!r}")
+    return obj
+
+
+def is_smpl_rig(obj: bpy.types.Object | None) -> bool:
+    """True for an armature object whose bones include all 22 SMPL joint names."""
+    if obj is None or obj.type != "ARMATURE":
+        return False
+    names = obj.data.bones.keys()
+    return all(n in names for n in pm.JOINT_NAMES)
+
+
+def rest_pose_of(obj: bpy.types.Object) -> pm.RestPose:
+    """The rest of an SMPL-22 armature (armature space) for ``posemath.solve_pose``.
+
+    Each bone's parent must be the SMPL parent's bone: the solver's formulas assume it.
+    """
+    if not is_smpl_rig(obj):
+        raise ValueError(f"object {getattr(obj, 'name', obj)!r}: not an armature with the 22 SMPL bones")
+    bones = obj.data.bones
+    heads = np.zeros((pm.NUM_JOINTS, 3))
+    rots = np.zeros((pm.NUM_JOINTS, 3, 3))
+    for j, bone_name in enumerate(pm.JOINT_NAMES):
+        b = bones[bone_name]
+        want = pm.JOINT_NAMES[pm.PARENTS[j]] if pm.PARENTS[j] >= 0 else None
+        have = b.parent.name if b.parent else None
+        if have != want:
+            raise ValueError(f"armature {obj.name!r}: bone {bone_name!r} has parent {have!r}, expected {want!r}")
+        m = np.array(b.matrix_local)
+        heads[j], rots[j] = m[:3, 3], m[:3, :3]
+    return pm.RestPose(heads, rots)

@@ -1,0 +1,98 @@
+"""Helpers shared by the add-on tests (fixture motions, evaluated joints)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from blender_addon import posemath as pm
+
+FIXTURES = Path(__file__).resolve().parent.parent / "fixtures" / "humanml3d_repr"
+CASES = ("01_walk_turn", "02_turn_in_place", "03_jump", "04_sit_down", "05_crouch_arms_away", "06_tall_walk")
+
+
+def fixture_motion(case: str) -> np.ndarray:
+    """(T, 22, 3) float64, Y up: a case's ``global_positions`` (template bone lengths) or upstream's real joints."""
+    data = np.load(FIXTURES / f"{case}.npz")
+    key = "joints" if case.startswith("upstream") else "global_positions"
+    return data[key].astype(np.float64)
+
+
+def evaluated_joints(obj, frames) -> np.ndarray:
+    """World joint positions (T, 22, 3), Y up, of the armature's evaluated pose at ``frames``."""
+    import bpy
+
+    scene = bpy.context.scene
+    out = np.zeros((len(frames), pm.NUM_JOINTS, 3))
+    for t, f in enumerate(frames):
+        scene.frame_set(int(f))
+        ob = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        mw = np.array(ob.matrix_world)
+        heads = np.array([ob.pose.bones[n].head for n in pm.JOINT_NAMES])
+        out[t] = heads @ mw[:3, :3].T + mw[:3, 3]
+    return pm.from_blender(out)
+
+
+# A-pose arms (45° down), legs and spine as the T-pose; lengths differ per bone from the motion's.
+_DIRS = {
+    pm.L_SHOULDER: (1, -1, 0), pm.R_SHOULDER: (-1, -1, 0), pm.L_ELBOW: (1, -1, 0), pm.R_ELBOW: (-1, -1, 0),
+    pm.L_WRIST: (1, -1, 0), pm.R_WRIST: (-1, -1, 0),
+}  # fmt: skip
+
+
+def target_rest_y(scale: np.ndarray) -> np.ndarray:
+    """A rest (22, 3), Y up, A-pose arms, with the walk fixture's fitted bone lengths times ``scale`` (22,)."""
+    lengths = pm.bone_lengths(pm.fit_rest_joints(fixture_motion("01_walk_turn"))) * scale
+    p = pm.fit_rest_joints(fixture_motion("01_walk_turn"), lengths=lengths)
+    for j, d in _DIRS.items():  # re-pose the arms from the collars down
+        chain = [j]
+        while pm.PRIMARY_CHILD[chain[-1]] >= 0:
+            chain.append(int(pm.PRIMARY_CHILD[chain[-1]]))
+        base = p[pm.PARENTS[j]] if j in (pm.L_SHOULDER, pm.R_SHOULDER) else None
+        if base is not None:
+            pos = base
+            for k in chain:
+                pos = pos + lengths[k] * np.asarray(d, float) / np.linalg.norm(d)
+                p[k] = pos
+    return p
+
+
+def build_target_armature(names: dict[str, str], rest_y: np.ndarray, *, units: float = 1.0, extra: bool = True):
+    """An armature with bones ``names[joint]``, connected chains, in ``units`` per metre (object scaled back).
+
+    All pose bones use Euler rotation; ``extra`` adds unmapped bones (a leaf, one between neck and head).
+    """
+    import bpy
+
+    arm = bpy.data.armatures.new("Target")
+    obj = bpy.data.objects.new("Target", arm)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.scale = (1 / units,) * 3
+    obj.location = (0.5, -0.2, 0.0)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    heads = pm.to_blender(rest_y) * units
+    ebs = {}
+    for j, joint in enumerate(pm.JOINT_NAMES):
+        eb = arm.edit_bones.new(names[joint])
+        c = pm.PRIMARY_CHILD[j]
+        eb.head = heads[j].tolist()
+        eb.tail = (heads[c] if c >= 0 else pm.to_blender(pm.leaf_tail(rest_y, j)) * units).tolist()
+        eb.roll = 0.3 * j  # arbitrary rolls
+        ebs[j] = eb
+    for j, eb in ebs.items():
+        if pm.PARENTS[j] >= 0:
+            eb.parent = ebs[pm.PARENTS[j]]
+            eb.use_connect = bool(pm.PRIMARY_CHILD[pm.PARENTS[j]] == j)
+    if extra:  # unmapped bones: a leaf, and one between neck and head
+        end = arm.edit_bones.new(names["head"] + "_end")
+        top = ebs[pm.HEAD].tail.copy()
+        end.head, end.tail, end.parent = top, top + type(top)((0, 0, 0.05 * units)), ebs[pm.HEAD]
+        mid = arm.edit_bones.new("neck_mid")
+        mid.head, mid.tail, mid.parent = ebs[pm.NECK].head, ebs[pm.HEAD].head, ebs[pm.NECK]
+        ebs[pm.HEAD].parent = mid
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for pb in obj.pose.bones:
+        pb.rotation_mode = "XYZ"  # the keyer must switch mapped bones to quaternions
+    return obj

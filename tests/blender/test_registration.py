@@ -1,0 +1,52 @@
+"""Registration: properties -> operators -> panels, Scene.mdd, exact reverse, no leaks."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+bpy = pytest.importorskip("bpy")
+pytestmark = pytest.mark.blender
+
+NAMES = (
+    "MDD_PG_bone_pair", "MDD_PG_settings", "MDD_AddonPreferences", "MDD_OT_generate", "MDD_OT_create_rig",
+    "MDD_OT_import_joints", "MDD_OT_export_motion", "MDD_OT_activate_sample", "MDD_OT_fill_bone_map", "MDD_PT_main",
+)  # fmt: skip
+
+
+def _registered() -> set[str]:
+    from blender_addon import _classes
+
+    return {cls.__name__ for cls in _classes() if cls.is_registered} | {n for n in NAMES if hasattr(bpy.types, n)}
+
+
+def test_register_unregister_register_leaves_nothing_behind(bpy_scene):
+    import blender_addon
+
+    assert _registered() == set()
+    for _ in range(2):
+        blender_addon.register()
+        assert _registered() == set(NAMES)
+        assert bpy.context.scene.mdd.samples == 3
+        blender_addon.unregister()
+        assert _registered() == set() and not hasattr(bpy.types.Scene, "mdd")
+        assert blender_addon._registered == []
+
+
+def test_enable_as_legacy_addon_with_preferences(bpy_scene):
+    import addon_utils
+
+    root = str(Path(__file__).resolve().parents[2])
+    if root not in sys.path:
+        sys.path.append(root)
+    try:
+        addon_utils.enable("blender_addon", default_set=True, handle_error=lambda e: (_ for _ in ()).throw(e))
+        assert addon_utils.check("blender_addon") == (True, True)
+        prefs = bpy.context.preferences.addons["blender_addon"].preferences
+        assert prefs.device == "CPU" and prefs.model_dir == ""
+        assert hasattr(bpy.ops.mdd, "generate") and _registered() == set(NAMES)
+    finally:
+        addon_utils.disable("blender_addon", default_set=True)
+    assert _registered() == set() and "blender_addon" not in bpy.context.preferences.addons
