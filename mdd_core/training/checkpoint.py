@@ -21,6 +21,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from mdd_core.config import read_json  # noqa: F401  (re-exported: callers import it from here)
 from mdd_core.errors import CheckpointError
 
 
@@ -97,19 +98,6 @@ def load_module_state(module: torch.nn.Module, path: str | os.PathLike) -> None:
     if wrong:
         raise CheckpointError(f"{path}: shape mismatch for {type(module).__name__}: {', '.join(wrong[:5])}")
     module.load_state_dict(state, strict=True)
-
-
-def read_json(path: str | os.PathLike) -> dict[str, Any]:
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: file not found")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise CheckpointError(f"{path}: expected a JSON object")
-    return data
 
 
 # -- optimiser state without pickle -------------------------------------------------------------
