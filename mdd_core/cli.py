@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "corpus": ("mdd_core.data.corpus", "build the CMU (or Bandai Namco) corpus from a folder of mocap"),
     "train-vq": ("mdd_core.vq.train", "train the motion VQ-VAE (tokenizer) on a HumanML3D-layout dataset"),
     "tokenize": ("mdd_core.vq.tokenize", "encode a dataset into a token cache with a trained VQ-VAE"),
+    "train": ("mdd_core.diffusion.train", "train the HSA text head and the denoiser on token caches"),
     "train-eval": ("mdd_core.evaluation.train", "train Guo et al.'s text-motion evaluator on a dataset"),
     "generate": ("mdd_core.generate", "generate motion from a prompt with a trained pipeline"),
 }

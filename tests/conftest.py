@@ -27,3 +27,17 @@ def cmu_corpus(shared_data: Path, tmp_path_factory: pytest.TempPathFactory) -> P
     out = tmp_path_factory.mktemp("corpus") / "cmu_small"
     build_cmu_corpus(shared_data, out, takes_per_subject=2)
     return out
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _one_torch_thread():
+    """Tiny test models run faster on one thread than on two that wait on each other."""
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - torch is a dependency
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

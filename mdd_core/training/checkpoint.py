@@ -39,11 +39,13 @@ def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
         yield tmp
         umask = os.umask(0)
         os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp/mkstemp make private 0700/0600 entries
-        for f in tmp.iterdir():  # flush file contents before the rename makes them visible
-            os.chmod(f, 0o666 & ~umask)
-            with open(f, "rb") as fh:
-                os.fsync(fh.fileno())
+        for root, _dirs, files in os.walk(tmp):  # subfolders too (a pipeline has one per component)
+            os.chmod(root, 0o777 & ~umask)  # mkdtemp/mkstemp make private 0700/0600 entries
+            for name in files:  # flush file contents before the rename makes them visible
+                f = Path(root) / name
+                os.chmod(f, 0o666 & ~umask)
+                with open(f, "rb") as fh:
+                    os.fsync(fh.fileno())
         if path.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
             os.replace(path, old / path.name)

@@ -1,0 +1,436 @@
+"""``MDDPipeline``: VQ-VAE + HSA text encoder + denoiser + schedule, composed as diffusers does (STYLE §1).
+
+    pipe = MDDPipeline.from_pretrained("assets/default_model")
+    out = pipe("a person walks forward", length=120, samples=4, scale=2.5, steps=100, seed=0)
+    out.joints  # (4, 120, 22, 3) metres, Y up
+
+``__call__`` validates every argument first (``ValueError`` naming it), runs the text encoder once
+for all prompts, draws every sample of every prompt and both guidance branches in one batch
+(``sampling.sample_tokens``), decodes the tokens with the VQ-VAE, de-normalises the features with
+the statistics the VQ-VAE carries and recovers the joints. The same seed gives the same result bit
+for bit on the same machine and torch version (the Gumbel noise is drawn on the CPU).
+
+On disk (SPEC §9)::
+
+    model_index.json   components (name -> [module, class]), versions, skeleton, fps, training data
+    vq_vae/            config.json, model.safetensors (weights + Mean/Std buffers)
+    text_encoder/      config.json (names the frozen backbone: a package or a path), model.safetensors (HSA head)
+    denoiser/          config.json, model.safetensors
+    schedule/          config.json
+
+Only the four classes below are ever instantiated: the module names in ``model_index.json`` are
+checked against them, never imported from the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import secrets
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from mdd_core import __version__
+from mdd_core.config import atomic_write_text
+from mdd_core.diffusion.denoiser import Denoiser
+from mdd_core.diffusion.sampling import GUIDANCE_RULES, sample_tokens
+from mdd_core.diffusion.schedule import MaskReplaceSchedule
+from mdd_core.errors import CheckpointError, MDDError
+from mdd_core.representation import features_to_joints
+from mdd_core.skeleton import get_skeleton
+from mdd_core.text.hsa import HSAConfig, HSATextEncoder
+from mdd_core.training.checkpoint import atomic_folder, load_module_state, read_json
+from mdd_core.vq.model import VQVAE
+
+INDEX_NAME = "model_index.json"
+INDEX_FORMAT_VERSION = 1
+CONFIG_NAME = "config.json"
+WEIGHTS_NAME = "model.safetensors"
+# component name -> (module, class): the only classes a pipeline folder may name.
+COMPONENTS: dict[str, tuple[str, str]] = {
+    "vq_vae": ("mdd_core.vq.model", "VQVAE"),
+    "text_encoder": ("mdd_core.text.hsa", "HSATextEncoder"),
+    "denoiser": ("mdd_core.diffusion.denoiser", "Denoiser"),
+    "schedule": ("mdd_core.diffusion.schedule", "MaskReplaceSchedule"),
+}
+DEFAULT_SCALE = 2.5  # the paper does not publish its s (R§7); issue 9 tunes it and stores it in model_index.json
+MAX_SAMPLES = 64  # per prompt
+
+
+class GenerationCancelled(MDDError):
+    """The progress callback returned False: generation stopped, nothing was produced."""
+
+
+@dataclasses.dataclass
+class MDDOutput:
+    """Generated motions, prompt-major: rows ``p * samples .. (p + 1) * samples - 1`` belong to prompt ``p``.
+
+    With one length (the usual case) nothing is padded; with several, arrays are padded to the
+    longest: tokens with PAD (= K + 1), features and joints with zeros.
+    """
+
+    tokens: torch.Tensor  # (S, N) long, N = frames / 4
+    features: np.ndarray  # (S, T, D) float32, de-normalised HumanML3D features
+    joints: np.ndarray  # (S, T, J, 3) float32, metres, Y up (features_to_joints)
+    lengths: np.ndarray  # (S,) int64 frames
+    prompts: list[str]  # (S,) the prompt of each row
+    seed: int
+    fps: float
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    def motion(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(features (T_i, D), joints (T_i, J, 3)) of row ``i``, cut to its length."""
+        n = int(self.lengths[i])
+        return self.features[i, :n], self.joints[i, :n]
+
+
+# ---------------------------------------------------------------------------
+# Argument checks (shared with the CLI, which names its own flags)
+# ---------------------------------------------------------------------------
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+
+
+def check_length(frames: Any, min_frames: int = 40, max_frames: int = 196, frames_per_token: int = 4,
+                 name: str = "length") -> int:
+    """``frames`` as an int, or ValueError naming ``name``: min..max frames and a multiple of the token size."""
+    if not _is_int(frames):
+        raise ValueError(f"{name} must be a whole number of frames, got {frames!r}")
+    frames = int(frames)
+    if not min_frames <= frames <= max_frames or frames % frames_per_token:
+        raise ValueError(f"{name} must be {min_frames}..{max_frames} frames and a multiple of {frames_per_token}, "
+                         f"got {frames}")
+    return frames
+
+
+def frames_from_seconds(seconds: Any, fps: float = 20.0, min_frames: int = 40, max_frames: int = 196,
+                        frames_per_token: int = 4, name: str = "seconds") -> int:
+    """Seconds -> frames, rounded to the nearest multiple of the token size (6.0 s at 20 fps -> 120)."""
+    lo, hi = min_frames / fps, max_frames / fps
+    if not _is_number(seconds) or not math.isfinite(float(seconds)) or not lo <= float(seconds) <= hi:
+        raise ValueError(f"{name} must be {lo:g}..{hi:g} seconds ({min_frames}..{max_frames} frames at {fps:g} fps), "
+                         f"got {seconds!r}")
+    frames = int(round(float(seconds) * fps / frames_per_token)) * frames_per_token
+    return min(max(frames, min_frames + (-min_frames) % frames_per_token), max_frames - max_frames % frames_per_token)
+
+
+def check_samples(samples: Any, name: str = "samples") -> int:
+    if not _is_int(samples) or not 1 <= int(samples) <= MAX_SAMPLES:
+        raise ValueError(f"{name} must be a whole number 1..{MAX_SAMPLES}, got {samples!r}")
+    return int(samples)
+
+
+def check_scale(scale: Any, name: str = "scale") -> float:
+    if not _is_number(scale) or not math.isfinite(float(scale)) or float(scale) < 0:
+        raise ValueError(f"{name} (the guidance scale s) must be a finite number >= 0, got {scale!r}")
+    return float(scale)
+
+
+def check_steps(steps: Any, num_timesteps: int, name: str = "steps") -> int:
+    if not _is_int(steps) or not 1 <= int(steps) <= num_timesteps:
+        raise ValueError(f"{name} must be a whole number 1..{num_timesteps}, got {steps!r}")
+    return int(steps)
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    if not _is_int(seed) or not 0 <= int(seed) < 2**63:
+        raise ValueError(f"{name} must be a whole number 0..2**63-1, got {seed!r}")
+    return int(seed)
+
+
+def check_prompts(prompt: Any, name: str = "prompt") -> list[str]:
+    prompts = [prompt] if isinstance(prompt, str) else prompt
+    if not isinstance(prompts, Sequence) or not prompts or not all(isinstance(p, str) for p in prompts):
+        raise ValueError(f"{name} must be a non-empty string (or a list of them), got {prompt!r}")
+    for i, p in enumerate(prompts):
+        if not p.strip():
+            where = name if isinstance(prompt, str) else f"{name}[{i}]"
+            raise ValueError(f"{where} is empty; describe the motion, e.g. 'a person walks forward'")
+    return [p.strip() for p in prompts]
+
+
+# ---------------------------------------------------------------------------
+# Atomic folder trees
+# ---------------------------------------------------------------------------
+
+
+
+
+# ---------------------------------------------------------------------------
+# The pipeline
+# ---------------------------------------------------------------------------
+
+
+class MDDPipeline:
+    """Text -> motion tokens -> features -> joints. ``__call__`` is the one entry point (CLI, worker, add-on)."""
+
+    def __init__(self, vq_vae: VQVAE, text_encoder: HSATextEncoder, denoiser: Denoiser,
+                 schedule: MaskReplaceSchedule, *, skeleton: str = "t2m", fps: float | None = None,
+                 training_data: Sequence[dict[str, Any]] = (), sampling: dict[str, Any] | None = None) -> None:
+        self.vq_vae, self.text_encoder, self.denoiser, self.schedule = vq_vae, text_encoder, denoiser, schedule
+        self.skeleton = get_skeleton(skeleton)
+        self.fps = float(self.skeleton.fps if fps is None else fps)
+        self.training_data = [dict(d) for d in training_data]
+        self.sampling = {"scale": DEFAULT_SCALE, "steps": schedule.num_timesteps, "guidance": "probability",
+                         **(sampling or {})}
+        _check_components(self)
+        fpt = vq_vae.config.frames_per_token
+        self.frames_per_token = fpt
+        self.min_frames = self.skeleton.min_frames + (-self.skeleton.min_frames) % fpt
+        self.max_frames = min(self.skeleton.max_frames, denoiser.config.max_positions * fpt)
+        self.max_frames -= self.max_frames % fpt
+        self._progress = {"disable": False}
+        for module in (vq_vae, text_encoder, denoiser):
+            module.eval()
+
+    # -- housekeeping -----------------------------------------------------------------
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.denoiser.parameters()).device
+
+    def to(self, device: str | torch.device) -> MDDPipeline:
+        for module in (self.vq_vae, self.text_encoder, self.denoiser):
+            module.to(device)
+        return self
+
+    def set_progress_bar_config(self, **kwargs: Any) -> None:
+        """tqdm options for the sampling bar, e.g. ``disable=True`` (diffusers' name)."""
+        self._progress = dict(kwargs)
+
+    # -- generation -------------------------------------------------------------------
+
+    def frames_from_seconds(self, seconds: float) -> int:
+        """Seconds -> frames this pipeline accepts (nearest multiple of 4; ValueError naming ``seconds``)."""
+        return frames_from_seconds(seconds, self.fps, self.min_frames, self.max_frames, self.frames_per_token)
+
+    def _lengths(self, length: Any, seconds: Any, n_prompts: int) -> list[int]:
+        if (length is None) == (seconds is None):
+            raise ValueError("give exactly one of length (frames) and seconds")
+        name, values = ("length", length) if seconds is None else ("seconds", seconds)
+        many = isinstance(values, Sequence | np.ndarray) and not isinstance(values, str)
+        values = list(values) if many else [values] * n_prompts
+        if len(values) != n_prompts:
+            raise ValueError(f"{name} has {len(values)} entries for {n_prompts} prompts")
+        if seconds is not None:
+            return [self.frames_from_seconds(v) for v in values]
+        return [check_length(v, self.min_frames, self.max_frames, self.frames_per_token, name) for v in values]
+
+    def _check_prompt_tokens(self, prompts: list[str], single: bool) -> None:
+        limit = self.text_encoder.max_tokens
+        counts = [len(ids) for ids in self.text_encoder.tokenizer(prompts)["input_ids"]]
+        for i, n in enumerate(counts):
+            if n > limit:
+                where = "prompt" if single else f"prompt[{i}]"
+                raise ValueError(f"{where} has {n} tokens; the text encoder accepts at most {limit}")
+
+    def _fixed(self, fixed_tokens: Any, fixed_mask: Any, rows: int, n: int) -> tuple[torch.Tensor | None, ...]:
+        if fixed_tokens is None and fixed_mask is None:
+            return None, None
+        if fixed_tokens is None or fixed_mask is None:
+            raise ValueError("give both fixed_tokens and fixed_mask, or neither")
+        out = []
+        for name, value, dtype in (("fixed_tokens", fixed_tokens, torch.long), ("fixed_mask", fixed_mask, torch.bool)):
+            t = torch.as_tensor(np.asarray(value) if not torch.is_tensor(value) else value).to("cpu")
+            if t.ndim == 1:
+                t = t.unsqueeze(0).expand(rows, -1)
+            if t.shape != (rows, n):
+                raise ValueError(f"{name} must have shape ({n},) or ({rows}, {n}) (tokens of {self.frames_per_token} "
+                                 f"frames), got {tuple(t.shape)}")
+            out.append(t.to(dtype))
+        return out[0], out[1]
+
+    def __call__(self, prompt: str | Sequence[str], length: int | Sequence[int] | None = None, samples: int = 1,
+                 scale: float | None = None, steps: int | None = None, seed: int | None = None,
+                 callback: Callable[[int, int], bool | None] | None = None, fixed_tokens: Any = None,
+                 fixed_mask: Any = None, *, seconds: float | Sequence[float] | None = None,
+                 guidance: str | None = None) -> MDDOutput:
+        """Generate ``samples`` motions per prompt.
+
+        Args:
+            prompt: a description, or a list of them (each gets ``samples`` rows).
+            length: frames (min..max of the skeleton, 40..196 for SMPL-22, a multiple of 4), one for
+                all prompts or one per prompt. Or give ``seconds`` instead (rounded to a multiple of 4 frames).
+            samples: motions per prompt, 1..64.
+            scale: guidance scale s of paper eq. 8 (0 = plain conditional sampling); default: the model's.
+            steps: reverse-diffusion steps 1..T (fewer skip evenly); default: the model's (T).
+            seed: makes the result repeatable; None draws one (returned in ``MDDOutput.seed``).
+            callback: ``callback(step, total)`` after each step (1-based); returning False cancels
+                (``GenerationCancelled``).
+            fixed_tokens, fixed_mask: (N,) or (S, N) tokens kept fixed (N = frames / 4): editing, in-betweening.
+            guidance: "probability" (paper eq. 8) or "log" (VQ-Diffusion's rule).
+        """
+        prompts = check_prompts(prompt)
+        lengths = self._lengths(length, seconds, len(prompts))
+        samples = check_samples(samples)
+        scale = check_scale(self.sampling["scale"] if scale is None else scale)
+        steps = check_steps(self.sampling["steps"] if steps is None else steps, self.schedule.num_timesteps)
+        seed = secrets.randbits(63) if seed is None else check_seed(seed)
+        guidance = self.sampling["guidance"] if guidance is None else guidance
+        if guidance not in GUIDANCE_RULES:
+            raise ValueError(f"guidance must be one of {GUIDANCE_RULES}, got {guidance!r}")
+        if callback is not None and not callable(callback):
+            raise ValueError(f"callback must be callable, got {callback!r}")
+        rows = len(prompts) * samples
+        row_frames = [n for n in lengths for _ in range(samples)]
+        row_tokens = [n // self.frames_per_token for n in row_frames]
+        fixed_tokens, fixed_mask = self._fixed(fixed_tokens, fixed_mask, rows, max(row_tokens))
+        self._check_prompt_tokens(prompts, isinstance(prompt, str))
+
+        with torch.inference_mode():
+            text = self.text_encoder(prompts)  # once for every prompt
+            index = torch.arange(len(prompts), device=text.states.device).repeat_interleave(samples)
+            cond = type(text)(states=text.states[index], mask=text.mask[index])
+            null = self.text_encoder.null(1) if scale > 0 else None
+            generator = torch.Generator().manual_seed(seed)  # CPU noise: the same draws on any device
+            tokens = self._sample(cond, null, row_tokens, scale, steps, generator, fixed_tokens, fixed_mask,
+                                  guidance, callback)
+            features = self._decode(tokens, row_frames)
+        joints = np.zeros(features.shape[:2] + (self.skeleton.num_joints, 3), dtype=np.float32)
+        for i, n in enumerate(row_frames):
+            joints[i, :n] = features_to_joints(features[i, :n], self.skeleton)
+        return MDDOutput(tokens=tokens.cpu(), features=features, joints=joints,
+                         lengths=np.asarray(row_frames, dtype=np.int64),
+                         prompts=[p for p in prompts for _ in range(samples)], seed=seed, fps=self.fps)
+
+    def _sample(self, cond, null, row_tokens, scale, steps, generator, fixed_tokens, fixed_mask, guidance,
+                callback) -> torch.Tensor:
+        bar = tqdm(total=steps, **{"unit": "step", "desc": "mdd", "leave": False, **self._progress})
+
+        def on_step(i: int, t: int, x: torch.Tensor) -> None:
+            bar.update(1)
+            if callback is not None and callback(i + 1, steps) is False:
+                raise GenerationCancelled(f"generation cancelled at step {i + 1} of {steps}")
+
+        try:
+            return sample_tokens(self.denoiser, self.schedule, cond, row_tokens, null=null, scale=scale,
+                                 steps=steps, generator=generator, fixed_tokens=fixed_tokens, fixed_mask=fixed_mask,
+                                 guidance=guidance, callback=on_step)
+        finally:
+            bar.close()
+
+    def _decode(self, tokens: torch.Tensor, row_frames: list[int]) -> np.ndarray:
+        lengths = torch.tensor(row_frames, dtype=torch.long)
+        normalised = self.vq_vae.decode(tokens.to(self.vq_vae.mean.device), lengths)
+        features = self.vq_vae.denormalize(normalised)
+        valid = torch.arange(features.shape[1], device=features.device)[None, :] < lengths.to(features.device)[:, None]
+        return (features * valid[..., None]).float().cpu().numpy()
+
+    # -- disk ---------------------------------------------------------------------------
+
+    def model_index(self) -> dict[str, Any]:
+        return {
+            "_class_name": type(self).__name__,
+            "_format_version": INDEX_FORMAT_VERSION,
+            "mdd_version": __version__,
+            "components": {name: list(spec) for name, spec in COMPONENTS.items()},
+            "skeleton": self.skeleton.name,
+            "fps": self.fps,
+            "frames_per_token": self.frames_per_token,
+            "text_backbone": self.text_encoder.config.backbone,
+            "training_data": self.training_data,
+            "sampling": dict(self.sampling),
+        }
+
+    def save_pretrained(self, folder: str | os.PathLike) -> None:
+        """Write the pipeline folder atomically (a temporary sibling renamed into place)."""
+        import json
+
+        with atomic_folder(Path(folder)) as tmp:
+            self.vq_vae.save_pretrained(tmp / "vq_vae")
+            self.text_encoder.save_pretrained(tmp / "text_encoder")
+            self.denoiser.save_pretrained(tmp / "denoiser")
+            self.schedule.save_pretrained(tmp / "schedule")
+            atomic_write_text(tmp / INDEX_NAME, json.dumps(self.model_index(), indent=2) + "\n")
+
+    @classmethod
+    def from_pretrained(cls, folder: str | os.PathLike, device: str | torch.device = "cpu", *,
+                        text_backbone: str | None = None) -> MDDPipeline:
+        """Load a pipeline folder. ``text_backbone`` replaces the backbone reference (e.g. the folder of
+        CLIP's text tower on this machine)."""
+        folder = Path(folder)
+        index_path = folder / INDEX_NAME
+        if not folder.is_dir():
+            raise CheckpointError(f"{folder}: pipeline folder not found")
+        index = read_json(index_path)
+        _check_index(index, index_path)
+        for name in COMPONENTS:
+            needed = [CONFIG_NAME] if name == "schedule" else [CONFIG_NAME, WEIGHTS_NAME]
+            for file in needed:
+                if not (folder / name / file).is_file():
+                    raise CheckpointError(f"{folder / name / file}: file not found (a pipeline folder needs it)")
+        vq_vae = VQVAE.from_pretrained(folder / "vq_vae")
+        text_encoder = _load_text_encoder(folder / "text_encoder", text_backbone)
+        denoiser = Denoiser.from_pretrained(folder / "denoiser")
+        schedule = MaskReplaceSchedule.from_pretrained(folder / "schedule")
+        try:
+            pipe = cls(vq_vae, text_encoder, denoiser, schedule, skeleton=index["skeleton"], fps=index["fps"],
+                       training_data=index.get("training_data", []), sampling=index.get("sampling"))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise CheckpointError(f"{index_path}: {exc}") from None
+        return pipe.to(device)
+
+
+def _load_text_encoder(folder: Path, backbone: str | None) -> HSATextEncoder:
+    config_path = folder / CONFIG_NAME
+    config = HSAConfig.load(config_path)
+    if backbone is not None:
+        config = dataclasses.replace(config, backbone=str(backbone))
+    try:
+        encoder = HSATextEncoder(config)
+    except (FileNotFoundError, ValueError) as exc:
+        raise CheckpointError(f"{config_path}: {exc}") from None
+    load_module_state(encoder.head, folder / WEIGHTS_NAME)
+    return encoder.eval()
+
+
+def _check_index(index: dict[str, Any], path: Path) -> None:
+    if index.get("_class_name") != MDDPipeline.__name__:
+        raise CheckpointError(f"{path}: not an MDD pipeline (_class_name {index.get('_class_name')!r})")
+    if index.get("_format_version") != INDEX_FORMAT_VERSION:
+        raise CheckpointError(f"{path}: pipeline format version {index.get('_format_version')!r} is not supported "
+                              f"(expected {INDEX_FORMAT_VERSION})")
+    components = index.get("components")
+    expected = {name: list(spec) for name, spec in COMPONENTS.items()}
+    if components != expected:
+        raise CheckpointError(f"{path}: components must be {expected}, got {components!r}")
+    for key in ("skeleton", "fps"):
+        if key not in index:
+            raise CheckpointError(f"{path}: missing {key!r}")
+    sampling = index.get("sampling", {})
+    unknown = sorted(set(sampling) - {"scale", "steps", "guidance"}) if isinstance(sampling, dict) else ["?"]
+    if unknown:
+        raise CheckpointError(f"{path}: unknown sampling defaults {unknown}")
+
+
+def _check_components(pipe: MDDPipeline) -> None:
+    """The four parts must fit together (codes, widths, timesteps, feature size)."""
+    vq, text, den, sch = pipe.vq_vae.config, pipe.text_encoder.config, pipe.denoiser.config, pipe.schedule
+    problems = []
+    if vq.nb_code != den.num_codes or sch.num_codes != den.num_codes:
+        problems.append(f"codes: VQ-VAE {vq.nb_code}, denoiser {den.num_codes}, schedule {sch.num_codes}")
+    if text.output_dim != den.condition_dim:
+        problems.append(f"text encoder output {text.output_dim} != denoiser condition_dim {den.condition_dim}")
+    if sch.num_timesteps != den.num_timesteps:
+        problems.append(f"timesteps: schedule {sch.num_timesteps}, denoiser {den.num_timesteps}")
+    if vq.input_dim != pipe.skeleton.feature_dim:
+        problems.append(f"VQ-VAE features are {vq.input_dim}-D, skeleton {pipe.skeleton.name} has "
+                        f"{pipe.skeleton.feature_dim}")
+    if not pipe.fps > 0:
+        problems.append(f"fps must be positive, got {pipe.fps}")
+    if problems:
+        raise ValueError("pipeline components do not fit together: " + "; ".join(problems))

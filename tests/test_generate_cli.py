@@ -1,0 +1,90 @@
+"""``mdd generate`` end to end on a tiny saved pipeline, and its one-line errors (exit code 2)."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+import torch
+from test_pipeline import tiny_pipeline
+
+from mdd_core import cli, generate
+from mdd_core.mocap.bvh import read_bvh
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cli") / "model"
+    tiny_pipeline().save_pretrained(folder)
+    return folder
+
+
+def test_generate_writes_every_format(model, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = cli.main(["generate", "a person walks forward", "--model", str(model), "--frames", "48", "--samples", "2",
+                   "--steps", "2", "--seed", "3", "--out", str(out), "--format", "npy,bvh,gif,png", "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["generation.json", "preview.gif", "preview.png", "sample_00.bvh", "sample_00.npy",
+                     "sample_01.bvh", "sample_01.npy"]
+    joints = np.load(out / "sample_01.npy")
+    assert joints.shape == (48, 22, 3) and joints.dtype == np.float32 and np.isfinite(joints).all()
+    bvh = read_bvh(out / "sample_00.bvh")
+    assert bvh.num_frames == 48
+    record = json.loads((out / "generation.json").read_text())
+    assert (record["prompt"], record["frames"], record["seed"], record["steps"]) == ("a person walks forward", 48, 3, 2)
+    assert len(record["tokens"]) == 2 and len(record["tokens"][0]) == 12
+    # the same seed repeats exactly; seconds are converted to frames
+    again = tmp_path / "again"
+    assert cli.main(["generate", "--prompt", "a person walks forward", "--model", str(model), "--length", "2.4",
+                     "--samples", "2", "--steps", "2", "--seed", "3", "--out", str(again), "--format", "npy",
+                     "--quiet"]) == 0
+    assert np.load(again / "sample_00.npy").shape == (48, 22, 3)
+    assert np.array_equal(np.load(again / "sample_01.npy"), joints)
+    assert "2 sample(s) of 48 frames" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["   "], "--prompt is empty"),
+    ([], "give a prompt"),
+    (["walk", "--prompt", "run"], "give the prompt once"),
+    (["walk", "--length", "120"], "--length must be 2..9.8 seconds .* use --frames 120"),
+    (["walk", "--frames", "42"], "--frames must be 40..196 frames and a multiple of 4"),
+    (["walk", "--samples", "0"], "--samples must be a whole number 1..64"),
+    (["walk", "--samples", "65"], "--samples must be a whole number 1..64"),
+    (["walk", "--scale", "-1"], "--scale"),
+    (["walk", "--steps", "11"], "--steps must be 1..10 for this model"),
+    (["walk", "--format", "npy,fbx"], "--format"),
+    (["walk " * 600], "prompt has .* tokens"),
+])  # fmt: skip
+def test_bad_input_is_one_line_and_exit_code_2(model, tmp_path, capsys, argv, message):
+    rc = cli.main(["generate", *argv, "--model", str(model), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("mdd generate: error: ")
+    assert re.search(message, err), err
+    assert not (tmp_path / "o").exists()  # nothing written for bad input
+
+
+def test_missing_or_invalid_model_folder(tmp_path, capsys, monkeypatch):
+    assert cli.main(["generate", "walk", "--model", str(tmp_path / "none")]) == 2
+    assert "not a pipeline folder" in capsys.readouterr().err
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "model_index.json").write_text("{ not json")
+    assert cli.main(["generate", "walk", "--model", str(tmp_path / "bad")]) == 2
+    assert "model_index.json: not valid JSON" in capsys.readouterr().err
+    # the embedded default model (assets/default_model) missing: said plainly, nothing generated
+    monkeypatch.setattr(generate, "DEFAULT_MODEL", tmp_path / "default_model")
+    assert cli.main(["generate", "walk", "--out", str(tmp_path / "o")]) == 2
+    assert "the embedded default model has not been trained yet" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
