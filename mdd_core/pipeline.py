@@ -170,6 +170,9 @@ def check_prompts(prompt: Any, name: str = "prompt") -> list[str]:
 
 
 
+DEFAULT_MODEL_DIR = Path(__file__).resolve().parent.parent / "assets" / "default_model"
+
+
 # ---------------------------------------------------------------------------
 # The pipeline
 # ---------------------------------------------------------------------------
@@ -358,11 +361,11 @@ class MDDPipeline:
             atomic_write_text(tmp / INDEX_NAME, json.dumps(self.model_index(), indent=2) + "\n")
 
     @classmethod
-    def from_pretrained(cls, folder: str | os.PathLike, device: str | torch.device = "cpu", *,
+    def from_pretrained(cls, folder: str | os.PathLike | None = None, device: str | torch.device = "cpu", *,
                         text_backbone: str | None = None) -> MDDPipeline:
-        """Load a pipeline folder. ``text_backbone`` replaces the backbone reference (e.g. the folder of
-        CLIP's text tower on this machine)."""
-        folder = Path(folder)
+        """Load a pipeline folder (default: the embedded model in ``assets/default_model``).
+        ``text_backbone`` replaces the backbone reference (e.g. the folder of CLIP's text tower here)."""
+        folder = Path(folder) if folder is not None else DEFAULT_MODEL_DIR
         index_path = folder / INDEX_NAME
         if not folder.is_dir():
             raise CheckpointError(f"{folder}: pipeline folder not found")

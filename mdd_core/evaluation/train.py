@@ -85,8 +85,11 @@ class TrainEvalOptions(ConfigBase):
     feat_bias: float = FEAT_BIAS
     feat_bias_applications: int = 1  # 1 = Std ÷ 5 as intended; 2 = ÷ 25 as the reference's code does
     seed: int = 0
+    select: str = "val_loss"  # "finest": lowest val loss (the reference), or highest "val_top3" R-precision
 
     def __post_init__(self) -> None:
+        if self.select not in ("val_loss", "val_top3"):
+            raise ValueError(f"select: {self.select!r} must be 'val_loss' or 'val_top3'")
         if self.batch_size < 2:
             raise ValueError(f"batch_size: needs at least 2 (negatives come from the batch), got {self.batch_size}")
         if self.epochs_movement <= 0 or self.epochs_match <= 0:
@@ -385,7 +388,12 @@ def _train_matching(opts: TrainEvalOptions, splits: dict[str, MatchingSet], word
     model = MatchingModel(evaluator)
     finest = out / "finest"
     best_path = finest / "finest.json"
-    best = read_json(best_path)["val_loss"] if best_path.is_file() else math.inf
+    # The reference keeps the lowest validation loss; on a small corpus the hinge loss can rise while
+    # retrieval improves, so R-precision is offered as the criterion too (lower is better for both keys).
+    def criterion(metrics: dict) -> float:
+        return metrics["val_loss"] if opts.select == "val_loss" else -metrics.get("val_top3", 0.0)
+
+    best = criterion(read_json(best_path)) if best_path.is_file() else math.inf
 
     def get_batch(step: int) -> tuple[MatchBatch, int]:
         rng = sampler.rng(step)
@@ -412,8 +420,8 @@ def _train_matching(opts: TrainEvalOptions, splits: dict[str, MatchingSet], word
         scores = matching_scores(m.evaluator, [b.to(info.device) for b in val_batches])
         metrics = {f"val_{k}": v for k, v in totals.items()}
         metrics.update({f"val_{k}": scores[k] for k in ("top1", "top2", "top3", "mm_dist") if k in scores})
-        if totals["loss"] < best:
-            best = totals["loss"]
+        if criterion(metrics) < best:
+            best = criterion(metrics)
             save_finest(step, metrics)
         return metrics
 
@@ -457,6 +465,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--feat-bias-applications", type=int, default=d.feat_bias_applications, choices=(1, 2),
                    help="1: Std / feat_bias (intended); 2: / feat_bias**2 (the reference as coded)")
     p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--select", choices=("val_loss", "val_top3"), default=d.select,
+                   help="which validation keeps the evaluator: lowest loss (reference) or highest top-3")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
     p.add_argument("--no-progress", action="store_true")
@@ -472,7 +482,7 @@ def options_from_args(args: argparse.Namespace) -> TrainEvalOptions:
         tagger=args.tagger, evaluator_config=_resolved(args.config), epochs_movement=args.epochs_movement,
         epochs_match=args.epochs_match, batch_size=args.batch_size, batch_size_movement=args.batch_size_movement,
         window=args.window, lr=args.lr, margin=args.margin, grad_clip=args.grad_clip, feat_bias=args.feat_bias,
-        feat_bias_applications=args.feat_bias_applications, seed=args.seed)
+        feat_bias_applications=args.feat_bias_applications, seed=args.seed, select=args.select)
 
 
 def run(args: argparse.Namespace) -> int:
