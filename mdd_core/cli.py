@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tokenize": ("mdd_core.vq.tokenize", "encode a dataset into a token cache with a trained VQ-VAE"),
     "train": ("mdd_core.diffusion.train", "train the HSA text head and the denoiser on token caches"),
     "train-eval": ("mdd_core.evaluation.train", "train Guo et al.'s text-motion evaluator on a dataset"),
+    "eval": ("mdd_core.evaluation.eval_cmd", "score real motion, the VQ-VAE and pipelines with the standard protocol"),
     "generate": ("mdd_core.generate", "generate motion from a prompt with a trained pipeline"),
 }
 
