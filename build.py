@@ -155,17 +155,63 @@ def cmd_corpus(args: list[str]) -> int:
     return subprocess.run([str(python), "-m", "mdd_core", "corpus", *args], cwd=ROOT).returncode
 
 
-def cmd_addon(_args: list[str]) -> int:
+def cmd_addon(args: list[str]) -> int:
+    """Build the add-on as a Blender extension zip (``blender_manifest.toml`` at its root, ``bl_info`` kept for
+    the legacy path), with Blender's own extension tool from the bpy wheel, then validate it with that tool.
+
+    The zip carries ``vendor/``: ``mdd_core``'s numpy-only part the add-on needs inside Blender (the
+    SMPL-22 definitions, ``mdd_core.skeleton``) and the skeleton template. The model itself runs
+    in a worker (``python -m mdd_core.worker``) or in process; see blender_addon/README.md.
+    """
+    import argparse
+    import glob
+    import importlib.util
+    import tempfile
+    import tomllib
+
+    parser = argparse.ArgumentParser(prog="build.py addon", description="zip the Blender add-on (extension format)")
+    parser.add_argument("--out", type=Path, default=ROOT / "dist", help="output folder (default: dist/)")
+    out_dir = parser.parse_args(args).out.resolve()
     source = ROOT / "blender_addon"
-    dist = ROOT / "dist"
-    dist.mkdir(exist_ok=True)
-    target = dist / "mdd_blender_addon.zip"
-    tmp = target.with_suffix(".zip.tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-        for path in sorted(source.rglob("*")):
-            if path.is_file() and "__pycache__" not in path.parts:
-                zf.write(path, Path("mdd_blender_addon") / path.relative_to(source))
-    os.replace(tmp, target)
+    manifest = tomllib.loads((source / "blender_manifest.toml").read_text(encoding="utf-8"))
+
+    def blender_ext() -> Path:
+        """bl_pkg/cli/blender_ext.py inside the bpy wheel (standalone: runs on any Python 3.11)."""
+        spec = importlib.util.find_spec("bpy")
+        roots = list(spec.submodule_search_locations or []) if spec is not None else []
+        roots += glob.glob(str(VENV / "lib" / "python3*" / "site-packages" / "bpy"))
+        for root in roots:
+            found = sorted(glob.glob(os.path.join(root, "*", "scripts", "addons_core", "bl_pkg", "cli",
+                                                  "blender_ext.py")))
+            if found:
+                return Path(found[-1])
+        ensure_venv()  # no bpy wheel anywhere yet: install the environment, then look again
+        found = glob.glob(str(VENV / "lib" / "python3*" / "site-packages" / "bpy" / "*" / "scripts" / "addons_core"
+                              / "bl_pkg" / "cli" / "blender_ext.py"))
+        if not found:
+            raise SystemExit("[build] blender_ext.py not found in the bpy wheel (pip install bpy==5.0.1)")
+        return Path(found[0])
+
+    tool = blender_ext()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / f"{manifest['id']}-{manifest['version']}.zip"
+    with tempfile.TemporaryDirectory(prefix=".addon-build-", dir=out_dir) as tmp:
+        stage = Path(tmp) / "stage"
+        shutil.copytree(source, stage, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        (stage / "vendor" / "mdd_core").mkdir(parents=True)
+        for name in ("__init__.py", "skeleton.py"):  # numpy only; nothing else of mdd_core runs inside Blender
+            shutil.copy2(ROOT / "mdd_core" / name, stage / "vendor" / "mdd_core" / name)
+        shutil.copytree(ROOT / "assets" / "skeleton", stage / "vendor" / "assets" / "skeleton")
+        built = Path(tmp) / target.name
+        run([sys.executable, str(tool), "build", "--source-dir", str(stage), "--output-filepath", str(built)])
+        run([sys.executable, str(tool), "validate", str(built)])
+        with zipfile.ZipFile(built) as zf:  # the layout both install paths rely on
+            names = set(zf.namelist())
+            init = zf.read("__init__.py").decode("utf-8") if "__init__.py" in names else ""
+        needed = {"blender_manifest.toml", "__init__.py", "vendor/mdd_core/skeleton.py"}
+        if not needed <= names or "bl_info = {" not in init or any("__pycache__" in n for n in names):
+            raise SystemExit(f"[build] {built.name}: unexpected layout (missing {sorted(needed - names)} or bl_info)")
+        os.replace(built, target)
     log(f"wrote {target}")
     return 0
 

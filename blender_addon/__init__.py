@@ -18,7 +18,20 @@ bl_info = {
 _registered: list[type] = []
 
 
+def _core_on_path() -> None:
+    """Make ``mdd_core`` importable: the project's own when this Python has it, else the numpy-only copy
+    (``mdd_core.skeleton`` and the skeleton template) that ``build.py addon`` puts in ``vendor/``."""
+    import importlib.util
+    import os
+    import sys
+
+    vendor = os.path.join(os.path.dirname(os.path.abspath(__file__)), "vendor")
+    if importlib.util.find_spec("mdd_core") is None and os.path.isdir(vendor) and vendor not in sys.path:
+        sys.path.append(vendor)  # appended: a real mdd_core installed later still wins
+
+
 def _classes() -> list[type]:
+    _core_on_path()
     from . import operators, panel, properties
 
     return [*properties.classes, *operators.classes, *panel.classes]
@@ -27,9 +40,10 @@ def _classes() -> list[type]:
 def register() -> None:
     import bpy
 
+    classes = _classes()  # puts mdd_core on the path first
     from .properties import MDD_PG_settings
 
-    for cls in _classes():
+    for cls in classes:
         bpy.utils.register_class(cls)
         _registered.append(cls)
     bpy.types.Scene.mdd = bpy.props.PointerProperty(type=MDD_PG_settings)
@@ -38,6 +52,12 @@ def register() -> None:
 def unregister() -> None:
     import bpy
 
+    from . import modal, worker_client
+
+    run = modal.active()
+    if run is not None:
+        run.close()
+    worker_client.close_workers()
     if hasattr(bpy.types.Scene, "mdd"):
         del bpy.types.Scene.mdd
     while _registered:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import traceback
 from pathlib import Path
 
@@ -10,15 +11,22 @@ import numpy as np
 from bpy.props import StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from . import export, posemath
-from .generate import GenerateRequest, ModelUnavailableError, find_generate_fn, generate_into_scene
+from . import export, modal, posemath
+from .generate import (
+    GenerateRequest,
+    GenerationCancelled,
+    ModelUnavailableError,
+    find_generate_fn,
+    generate_into_scene,
+    start_job,
+)
 from .keying import activate_sample, key_motion
 from .properties import addon_name, bone_mapping, length_frames
 from .retarget import guess_mapping, retarget_motion
 from .rig import build_rig, is_smpl_rig
 
-__all__ = ["MDD_OT_generate", "MDD_OT_create_rig", "MDD_OT_import_joints", "MDD_OT_export_motion",
-           "MDD_OT_activate_sample", "MDD_OT_fill_bone_map", "classes"]  # fmt: skip
+__all__ = ["MDD_OT_generate", "MDD_OT_cancel_generate", "key_generated", "MDD_OT_create_rig", "MDD_OT_import_joints",
+           "MDD_OT_export_motion", "MDD_OT_activate_sample", "MDD_OT_fill_bone_map", "classes"]  # fmt: skip
 
 _EXPECTED = (ValueError, OSError, RuntimeError, ModelUnavailableError)
 
@@ -46,6 +54,30 @@ def _keyer(context: bpy.types.Context):
     return key
 
 
+def _settings_request(context: bpy.types.Context) -> GenerateRequest:
+    s = context.scene.mdd
+    return GenerateRequest(prompt=s.prompt, length=length_frames(s), samples=s.samples, scale=s.guidance_scale,
+                           steps=s.steps, seed=s.seed, in_place=s.in_place)  # fmt: skip
+
+
+def _backend(context: bpy.types.Context) -> tuple[str, str, str]:
+    """(model folder, device, worker Python) from the add-on's preferences ('' = the defaults)."""
+    prefs = _prefs(context)
+    model_dir = bpy.path.abspath(prefs.model_dir) if prefs is not None and prefs.model_dir else ""
+    python = bpy.path.abspath(prefs.worker_python) if prefs is not None and prefs.worker_python else ""
+    return model_dir, getattr(prefs, "device", "CPU"), python
+
+
+def key_generated(context: bpy.types.Context, request: GenerateRequest, joints: np.ndarray,
+                  report=None) -> str:  # fmt: skip
+    """Key finished joints onto the panel's target (or a new rig); returns the message for the report."""
+    s = context.scene.mdd
+    keyed = generate_into_scene(context.scene, request, lambda *_: joints, target=s.target, keyer=_keyer(context),
+                                report=report)  # fmt: skip
+    s.target = keyed.obj
+    return f"{len(keyed.actions)} sample(s) keyed on {keyed.obj.name}: {', '.join(a.name for a in keyed.actions)}"
+
+
 class MDD_OT_generate(bpy.types.Operator):
     """Generate motions from the prompt and key each onto its own action and NLA track"""
 
@@ -55,21 +87,64 @@ class MDD_OT_generate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return context.scene is not None and bool(context.scene.mdd.prompt.strip())
+        return context.scene is not None and bool(context.scene.mdd.prompt.strip()) and modal.active() is None
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        s = context.scene.mdd
-        prefs = _prefs(context)
-        request = GenerateRequest(prompt=s.prompt, length=length_frames(s), samples=s.samples,
-                                  scale=s.guidance_scale, steps=s.steps, seed=s.seed, in_place=s.in_place)  # fmt: skip
+        """Blocking: background mode and scripts. In process when torch and mdd_core import here, else the worker."""
+        request = _settings_request(context)
+        model_dir, device, python = _backend(context)
         try:
             request.check()
-            fn = find_generate_fn(getattr(prefs, "model_dir", ""), getattr(prefs, "device", "CPU"))
-            keyed = generate_into_scene(context.scene, request, fn, target=s.target, keyer=_keyer(context),
-                                        report=self.report)  # fmt: skip
+            fn = find_generate_fn(model_dir, device, worker_python=python)
+            joints = fn(request.prompt, request.length, request.samples, request.scale, request.steps, request.seed,
+                        None)  # fmt: skip
+            self.report({"INFO"}, key_generated(context, request, joints, report=self.report))
+        except GenerationCancelled as err:
+            self.report({"WARNING"}, str(err))
+            return {"CANCELLED"}
         except _EXPECTED as err:
             return _fail(self, err)
-        s.target = keyed.obj
+        return {"FINISHED"}
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        """Non-blocking (the UI): a worker job, a modal timer, progress; Esc or Cancel stops it."""
+        if bpy.app.background:
+            return self.execute(context)
+        request = _settings_request(context)
+        model_dir, device, python = _backend(context)
+        try:
+            job = start_job(request, model_dir, device, python)
+        except _EXPECTED as err:
+            return _fail(self, err)
+        done = functools.partial(_done, request=request, report=self.report)
+        self._run = modal.ModalGeneration(job, done, report=self.report, progress=modal.BlenderProgress(context),
+                                          expected=_EXPECTED)  # fmt: skip
+        context.window_manager.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        return self._run.step(context, event.type)
+
+    def cancel(self, context: bpy.types.Context) -> None:
+        self._run.close()  # Blender ended the operator (file load, window closed)
+
+
+def _done(context: bpy.types.Context, joints: np.ndarray, *, request: GenerateRequest, report) -> str:
+    return key_generated(context, request, joints, report=report)
+
+
+class MDD_OT_cancel_generate(bpy.types.Operator):
+    """Stop the running generation; the scene stays as it was"""
+
+    bl_idname = "mdd.cancel_generate"
+    bl_label = "Cancel"
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return modal.active() is not None
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        modal.active().cancel()
         return {"FINISHED"}
 
 
@@ -193,5 +268,5 @@ class MDD_OT_fill_bone_map(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (MDD_OT_generate, MDD_OT_create_rig, MDD_OT_import_joints, MDD_OT_export_motion, MDD_OT_activate_sample,
-           MDD_OT_fill_bone_map)  # fmt: skip
+classes = (MDD_OT_generate, MDD_OT_cancel_generate, MDD_OT_create_rig, MDD_OT_import_joints, MDD_OT_export_motion,
+           MDD_OT_activate_sample, MDD_OT_fill_bone_map)  # fmt: skip

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import bpy
 
+from . import modal
+
 __all__ = ["MDD_PT_main", "classes"]
 
 
@@ -38,7 +40,16 @@ class MDD_PT_main(bpy.types.Panel):
             for item in s.bone_map:
                 box.prop_search(item, "bone", s.target.data, "bones", text=item.joint)
         layout.prop(s, "in_place")
-        layout.operator("mdd.generate", icon="PLAY")
+        run = modal.active()
+        if run is None:
+            layout.operator("mdd.generate", icon="PLAY")
+        else:
+            row = layout.row(align=True)
+            if hasattr(row, "progress"):  # UILayout.progress: Blender 4.0+
+                row.progress(factor=run.job.progress, type="BAR", text=run.job.status_text.removeprefix("MDD: "))
+            else:
+                row.label(text=run.job.status_text)
+            row.operator("mdd.cancel_generate", text="", icon="CANCEL")
         layout.separator()
         col = layout.column(align=True)
         col.operator("mdd.create_rig", icon="ARMATURE_DATA")

@@ -9,7 +9,9 @@ for the others), so every bone's twist axis is well defined.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
+from pathlib import Path
 
 import bpy
 import numpy as np
@@ -21,11 +23,25 @@ __all__ = ["template_rest_joints", "build_rig", "rest_pose_of", "is_smpl_rig", "
 RIG_TAG = "mdd_smpl22"  # ID property on rigs this add-on builds
 
 
+def template_file() -> Path:
+    """The skeleton template next to ``mdd_core`` (``assets/skeleton/``, as ``mdd_core.representation`` finds it).
+
+    Read here rather than through ``mdd_core.representation``, which needs scipy: Blender's own
+    Python has only numpy, and the add-on's zip carries just ``mdd_core.skeleton`` and this file.
+    """
+    import mdd_core
+
+    return Path(mdd_core.__file__).resolve().parent.parent / "assets" / "skeleton" / "t2m_target_skeleton.json"
+
+
 def template_rest_joints() -> np.ndarray:
     """The project's skeleton template as a T-pose (22, 3), Y up: its bone lengths, T-pose directions."""
-    from mdd_core.representation import default_target_joints
-
-    return pm.tpose_rest_joints(pm.bone_lengths(default_target_joints()))
+    path = template_file()
+    try:
+        joints = np.asarray(json.loads(path.read_text(encoding="utf-8"))["rest_joints"], dtype=np.float64)
+    except (OSError, ValueError, KeyError) as err:
+        raise FileNotFoundError(f"{path}: the skeleton template is missing or unreadable ({err})") from None
+    return pm.tpose_rest_joints(pm.bone_lengths(pm.check_joints(joints[None], name=str(path))[0, 0]))
 
 
 def _roll_hint(direction: np.ndarray) -> np.ndarray:

@@ -11,3 +11,24 @@ def bpy_scene():
     bpy = pytest.importorskip("bpy")
     bpy.ops.wm.read_factory_settings(use_empty=True)
     return bpy.context.scene
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory):
+    """A saved tiny MDD pipeline (``tests/test_pipeline.py``'s: 16 codes, T = 10, the local MiniLM)."""
+    from test_pipeline import tiny_pipeline
+
+    folder = tmp_path_factory.mktemp("tiny_model") / "model"
+    tiny_pipeline().save_pretrained(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def one_thread_workers():
+    """Workers started in this module use one torch thread; all are shut down at its end."""
+    from blender_addon import worker_client
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("OMP_NUM_THREADS", "1")
+        yield
+        worker_client.close_workers()

@@ -1,0 +1,223 @@
+"""The JSON-lines worker (SPEC §13): real subprocesses on a tiny saved pipeline, and the cancel path in process."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mdd_core.pipeline import MDDPipeline
+from mdd_core.worker import Worker
+
+REPO = Path(__file__).resolve().parents[1]
+PROMPT = "a person walks forward"
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory) -> Path:
+    from test_pipeline import tiny_pipeline
+
+    folder = tmp_path_factory.mktemp("worker") / "model"
+    tiny_pipeline().save_pretrained(folder)
+    return folder
+
+
+class Proc:
+    """A worker subprocess with line helpers."""
+
+    def __init__(self) -> None:
+        env = dict(os.environ, OMP_NUM_THREADS="1", HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1")
+        self.p = subprocess.Popen([sys.executable, "-m", "mdd_core.worker", "--threads", "1"], cwd=REPO, env=env,
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+        self.ready = self.read()
+
+    def send(self, *messages: dict) -> None:
+        self.p.stdin.write(b"".join(json.dumps(m).encode() + b"\n" for m in messages))
+        self.p.stdin.flush()
+
+    def read(self) -> dict:
+        line = self.p.stdout.readline()
+        assert line, f"worker exited: {self.p.stderr.read().decode()[-2000:]}"
+        return json.loads(line)
+
+    def until_done(self, request_id: str) -> list[dict]:
+        events = []
+        while True:
+            ev = self.read()
+            events.append(ev)
+            if ev.get("id") == request_id and ev["event"] in ("result", "error", "cancelled"):
+                return events
+
+    def close(self) -> int:
+        self.p.stdin.close()
+        rc = self.p.wait(timeout=30)
+        self.p.stdout.close()
+        self.p.stderr.close()
+        return rc
+
+
+@pytest.fixture(scope="module")
+def workers():
+    """One worker process for the module (a start costs seconds); a new one if a test shut it down."""
+    procs: list[Proc] = []
+
+    def get() -> Proc:
+        if not procs or procs[-1].p.poll() is not None:
+            procs.append(Proc())
+        return procs[-1]
+
+    yield get
+    for proc in procs:
+        if proc.p.poll() is None:
+            proc.close()
+
+
+@pytest.fixture
+def worker(workers) -> Proc:
+    return workers()
+
+
+def _generate(request_id: str, model: Path, **kw) -> dict:
+    return {"id": request_id, "cmd": "generate", "model": str(model), "prompt": PROMPT, "length": 40, "samples": 2,
+            "scale": 1.5, "steps": 3, "seed": 4, "device": "cpu", **kw}  # fmt: skip
+
+
+def test_errors_are_one_line_and_the_worker_keeps_serving(worker, tiny_model):
+    worker.send(_generate("bad", tiny_model, length=42))
+    [ev] = worker.until_done("bad")
+    assert ev == {"event": "error", "id": "bad",
+                  "message": "length must be 40..196 frames and a multiple of 4, got 42"}  # fmt: skip
+    worker.send(_generate("typo", tiny_model, sample=2))
+    assert "unknown fields ['sample']" in worker.until_done("typo")[-1]["message"]
+    worker.send(_generate("nomodel", tiny_model.parent / "nothing"))
+    assert "pipeline folder not found" in worker.until_done("nomodel")[-1]["message"]
+    if not torch.cuda.is_available():
+        worker.send(_generate("gpu", tiny_model, device="cuda"))
+        assert "sees no CUDA GPU; use 'cpu'" in worker.until_done("gpu")[-1]["message"]
+    worker.send(_generate("dev", tiny_model, device="tpu"))
+    assert "expected 'cpu', 'cuda' or 'cuda:N'" in worker.until_done("dev")[-1]["message"]
+    worker.p.stdin.write(b"not json\n")
+    worker.send({"cmd": "fly"})
+    assert worker.read()["message"].startswith("request is not a JSON line")
+    assert worker.read() == {"event": "error", "id": None,
+                             "message": "cmd 'fly': expected 'generate', 'cancel' or 'shutdown'"}  # fmt: skip
+    worker.send(_generate("ok", tiny_model, samples=1, seed=None))
+    last = worker.until_done("ok")[-1]
+    assert last["event"] == "result" and isinstance(last["seed"], int)
+    Path(last["path"]).unlink()
+
+
+def test_cancel_stops_the_request_and_the_worker_stays_usable(worker, tiny_model):
+    worker.send(_generate("c1", tiny_model, steps=10), {"cmd": "cancel"})
+    events = worker.until_done("c1")
+    assert events[-1] == {"event": "cancelled", "id": "c1"}
+    worker.send(_generate("c2", tiny_model, steps=10), _generate("c3", tiny_model), {"cmd": "cancel", "id": "c2"})
+    assert worker.until_done("c2")[-1]["event"] == "cancelled"
+    assert worker.until_done("c3")[-1]["event"] == "result"  # only c2 was cancelled
+
+
+def test_generate_round_trip_matches_the_pipeline_then_shutdown(worker, tiny_model):
+    """Last in the module: it ends the shared worker."""
+    proc = worker
+    assert proc.ready["event"] == "ready" and proc.ready["protocol"] == 1 and proc.ready["pid"] == proc.p.pid
+    proc.send(_generate("r1", tiny_model))
+    events = proc.until_done("r1")
+    progress = [(e["step"], e["total"]) for e in events if e["event"] == "progress" and e["id"] == "r1"]
+    assert progress == [(1, 3), (2, 3), (3, 3)]
+    result = events[-1]
+    assert result["event"] == "result" and result["seed"] == 4 and (result["samples"], result["frames"]) == (2, 40)
+    path = Path(result["path"])
+    with np.load(path, allow_pickle=False) as data:
+        assert sorted(data.files) == ["features", "fps", "joints", "lengths"]
+        joints, features, lengths, fps = data["joints"], data["features"], data["lengths"], float(data["fps"])
+    assert joints.shape == (2, 40, 22, 3) and features.shape == (2, 40, 263) and lengths.tolist() == [40, 40]
+    assert fps == 20.0
+    pipe = MDDPipeline.from_pretrained(tiny_model)
+    pipe.set_progress_bar_config(disable=True)
+    ref = pipe(PROMPT, 40, samples=2, scale=1.5, steps=3, seed=4)
+    np.testing.assert_allclose(joints, ref.joints, rtol=0, atol=1e-5)
+    proc.send({"cmd": "shutdown"})
+    assert proc.p.stdout.read() == b""  # nothing after the shutdown
+    assert proc.close() == 0
+    assert not path.parent.exists()  # the results folder goes with the worker
+
+
+def _feed(lines: queue.Queue):
+    """stdin for ``Worker.serve``: yields queued (line, handled) pairs; sets ``handled`` once the line is processed."""
+    while (item := lines.get()) is not None:
+        line, handled = item
+        yield line
+        handled.set()  # the reader asks for the next line only after handling this one
+
+
+def test_cancel_takes_effect_at_the_next_step_and_pipelines_are_cached(tiny_model, tmp_path, monkeypatch):
+    loads = []
+    real = MDDPipeline.from_pretrained.__func__
+    monkeypatch.setattr(MDDPipeline, "from_pretrained",
+                        classmethod(lambda cls, *a, **k: loads.append(a) or real(cls, *a, **k)))  # fmt: skip
+    lines: queue.Queue = queue.Queue()
+
+    def send(msg: dict) -> threading.Event:
+        handled = threading.Event()
+        lines.put((json.dumps(msg).encode() + b"\n", handled))
+        return handled
+
+    out = _Lines()
+    worker = Worker(out, tmp_path)
+    serving = threading.Thread(target=worker.serve, args=(_feed(lines),), daemon=True)
+    serving.start()
+    send(_generate("warm", tiny_model, steps=2)).wait(5)
+    assert out.until("warm")[-1]["event"] == "result"
+    pipe = next(iter(worker._pipelines.values()))
+    calls = []
+
+    def cancel_during_step(module, args, output):
+        calls.append(1)
+        if len(calls) == 1:  # both guidance branches run in one batch: one forward per step
+            assert send({"cmd": "cancel"}).wait(5)
+
+    hook = pipe.denoiser.register_forward_hook(cancel_during_step)
+    try:
+        send(_generate("mid", tiny_model, steps=8))
+        events = out.until("mid")
+    finally:
+        hook.remove()
+    assert [e["event"] for e in events] == ["cancelled"] and len(calls) == 1  # step 1 ran, nothing after it
+    send(_generate("again", tiny_model, steps=2, seed=1))
+    assert out.until("again")[-1]["event"] == "result"
+    assert len(loads) == 1  # one model folder, loaded once
+    lines.put(None)  # end of stdin = shutdown
+    serving.join(10)
+    assert not serving.is_alive()
+
+
+class _Lines:
+    """A thread-safe text sink for ``Worker`` with a blocking reader of its events."""
+
+    def __init__(self) -> None:
+        self.events: queue.Queue = queue.Queue()
+
+    def write(self, text: str) -> None:
+        for line in text.splitlines():
+            self.events.put(json.loads(line))
+
+    def flush(self) -> None:
+        pass
+
+    def until(self, request_id: str) -> list[dict]:
+        got = []
+        while True:
+            ev = self.events.get(timeout=30)
+            if ev["event"] == "ready":
+                continue
+            got.append(ev)
+            if ev.get("id") == request_id and ev["event"] in ("result", "error", "cancelled"):
+                return got
