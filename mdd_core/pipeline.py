@@ -360,6 +360,12 @@ class MDDPipeline:
             self.schedule.save_pretrained(tmp / "schedule")
             atomic_write_text(tmp / INDEX_NAME, json.dumps(self.model_index(), indent=2) + "\n")
 
+    def timeline(self, segments, **kwargs):  # noqa: ANN001, ANN201 - see mdd_core.timeline
+        """Chained generation over ``[(prompt, seconds), ...]``: :func:`mdd_core.timeline.generate_timeline`."""
+        from mdd_core.timeline import generate_timeline
+
+        return generate_timeline(self, segments, **kwargs)
+
     @classmethod
     def from_pretrained(cls, folder: str | os.PathLike | None = None, device: str | torch.device = "cpu", *,
                         text_backbone: str | None = None) -> MDDPipeline:

@@ -1,0 +1,434 @@
+"""Motion beyond one window: a prompt timeline generated window by window (issue 10).
+
+    out = generate_timeline(pipe, [("a person walks forward", 10), ("a person jumps", 5),
+                                   ("a person sits down", 15)], samples=2, seed=0)
+    out.joints            # (2, 600, 22, 3) metres, Y up, one root trajectory over the 30 s
+    out.segment_starts    # [0, 200, 300] frames: where each prompt begins (Blender markers)
+    out.seams             # per sample, physics.seam_statistics at every window seam
+
+How it works:
+
+* **Segments.** Each ``(prompt, seconds)`` must be at least the model's minimum (2 s) and a whole
+  number of tokens (4 frames = 0.2 s at 20 fps): boundaries are exact, never rounded. A segment may
+  be longer than one window; the timeline is at most ``MAX_TIMELINE_SECONDS``.
+* **Windows aligned to segments.** Every window belongs to one segment and uses its prompt, so a
+  short segment always gets its own prompt (a "mostly covered" rule could drop a 2 s segment). A
+  segment longer than a window is split into the fewest windows of balanced size. Window ``k`` starts
+  ``overlap_tokens`` tokens before the timeline's end: those tokens are fixed to what is already
+  generated (inpainting, SPEC §8), the rest are new. At a segment boundary the fixed tokens are the
+  end of the previous action, so the new action starts from where the old one stopped.
+* **One decoding pass.** The new tokens of all windows, laid end to end, are decoded by the VQ-VAE
+  in one call: its decoder is convolutional, so the frames at a seam see the tokens on both sides,
+  exactly as inside a window. ``decode="crossfade"`` (each window decoded alone, features blended
+  linearly over the overlap) is kept for comparison (``benchmarks/seams.py``).
+* **One root.** The joints come from ``features_to_joints`` over the whole timeline, so the root
+  (yaw and position, accumulated from the features' velocities) continues across windows.
+* **Seeds.** Window ``k`` samples with a seed derived from ``(seed, k)``: the same seed repeats the
+  whole timeline bit for bit.
+
+``seams`` compares joint speed and acceleration at each seam (the first new frame of a window) with
+the frames inside the windows (``physics.seam_statistics``); ``jumps`` lists the visible ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import secrets
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mdd_core.evaluation.physics import SeamStatistics, seam_statistics
+from mdd_core.representation import features_to_joints
+
+MAX_TIMELINE_SECONDS = 600.0  # ten minutes: 12,000 frames at 20 fps, ~270 windows
+DEFAULT_OVERLAP_TOKENS = 4  # 16 frames = 0.8 s of context fixed at each window's start
+DECODE_MODES = ("whole", "crossfade")
+_FRAME_TOLERANCE = 1e-3  # frames: seconds * fps this close to a whole token count is exact (float32 from Blender)
+
+
+@dataclasses.dataclass(frozen=True)
+class Segment:
+    """One prompt of the timeline and where it lies, in frames (end exclusive)."""
+
+    prompt: str
+    seconds: float
+    start_frame: int
+    end_frame: int
+
+    @property
+    def frames(self) -> int:
+        return self.end_frame - self.start_frame
+
+
+@dataclasses.dataclass(frozen=True)
+class Window:
+    """One call of the pipeline: ``overlap`` fixed tokens, then ``new_tokens`` sampled ones.
+
+    Token positions are in the timeline: the window covers ``start_token .. end_token - 1`` and its
+    new tokens begin at ``start_token + overlap`` (its seam, unless it is the first window).
+    """
+
+    index: int
+    segment: int
+    start_token: int
+    overlap: int
+    new_tokens: int
+
+    @property
+    def tokens(self) -> int:
+        return self.overlap + self.new_tokens
+
+    @property
+    def end_token(self) -> int:
+        return self.start_token + self.tokens
+
+    @property
+    def first_new_token(self) -> int:
+        return self.start_token + self.overlap
+
+
+@dataclasses.dataclass
+class TimelineOutput:
+    """A generated timeline: ``samples`` rows, every row ``total_frames`` long (no padding)."""
+
+    tokens: torch.Tensor  # (S, N) long, the timeline's tokens
+    features: np.ndarray  # (S, T, D) float32, de-normalised features
+    joints: np.ndarray  # (S, T, J, 3) float32, metres, Y up, one root over the whole timeline
+    segments: list[Segment]
+    windows: list[Window]
+    window_tokens: list[torch.Tensor]  # per window, (S, window.tokens) as the pipeline returned them
+    seams: list[list[SeamStatistics]]  # per sample, one entry per seam frame
+    seed: int
+    fps: float
+    frames_per_token: int
+    overlap_tokens: int
+    decode: str
+
+    def __len__(self) -> int:
+        return len(self.joints)
+
+    @property
+    def total_frames(self) -> int:
+        return int(self.joints.shape[1])
+
+    @property
+    def segment_starts(self) -> list[int]:
+        """First frame of every segment (0 first): where the add-on puts its markers."""
+        return [s.start_frame for s in self.segments]
+
+    @property
+    def seam_frames(self) -> list[int]:
+        """First new frame of every window after the first (the segment starts are among them)."""
+        return [w.first_new_token * self.frames_per_token for w in self.windows[1:]]
+
+    @property
+    def jumps(self) -> list[tuple[int, int]]:
+        """(sample, seam frame) of every seam with a visible jump (``physics.seam_statistics``)."""
+        return [(i, s.frame) for i, row in enumerate(self.seams) for s in row if s.jump]
+
+    def motion(self, i: int) -> np.ndarray:
+        """Joints (T, J, 3) of sample ``i``."""
+        return self.joints[i]
+
+    def describe(self) -> dict[str, Any]:
+        """Segments, windows and seam statistics as plain JSON types (``timeline.json``)."""
+        fps, fpt = self.fps, self.frames_per_token
+        return {
+            "fps": fps, "frames": self.total_frames, "seconds": self.total_frames / fps, "seed": self.seed,
+            "overlap_tokens": self.overlap_tokens, "overlap_frames": self.overlap_tokens * fpt, "decode": self.decode,
+            "segments": [{"prompt": s.prompt, "seconds": s.seconds, "start_frame": s.start_frame,
+                          "end_frame": s.end_frame, "start_s": s.start_frame / fps, "end_s": s.end_frame / fps}
+                         for s in self.segments],
+            "windows": [{"segment": w.segment, "start_frame": w.start_token * fpt, "end_frame": w.end_token * fpt,
+                         "fixed_frames": w.overlap * fpt, "new_from_frame": w.first_new_token * fpt}
+                        for w in self.windows],
+            "seam_frames": self.seam_frames,
+            "seams": [[_finite(dataclasses.asdict(s)) for s in row] for row in self.seams],
+            "jumps": [{"sample": i, "frame": f, "seconds": f / fps} for i, f in self.jumps],
+        }  # fmt: skip
+
+
+def _finite(row: dict[str, Any]) -> dict[str, Any]:
+    """Infinite ratios (a seam moving in a clip that is otherwise still) as None: JSON has no Infinity."""
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()}
+
+
+# ---------------------------------------------------------------------------
+# Segments: checks and parsing (no model needed: the add-on validates with these)
+# ---------------------------------------------------------------------------
+
+
+def _label(i: int, prompt: Any, seconds: Any) -> str:
+    text = prompt if isinstance(prompt, str) else repr(prompt)
+    if len(text) > 40:
+        text = text[:37] + "..."
+    return f"segment {i + 1} ({text!r}, {seconds!r} s)"
+
+
+def _pair(i: int, item: Any) -> tuple[Any, Any]:
+    if isinstance(item, Segment):
+        return item.prompt, item.seconds
+    if isinstance(item, Mapping):
+        unknown = sorted(set(item) - {"prompt", "seconds"})
+        if unknown or "prompt" not in item or "seconds" not in item:
+            raise ValueError(f"segment {i + 1}: expected keys 'prompt' and 'seconds', got {sorted(item)}")
+        return item["prompt"], item["seconds"]
+    if isinstance(item, Sequence) and not isinstance(item, str) and len(item) == 2:
+        return item[0], item[1]
+    raise ValueError(f"segment {i + 1}: expected (prompt, seconds), got {item!r}")
+
+
+def check_segments(segments: Any, fps: float = 20.0, *, min_frames: int = 40, frames_per_token: int = 4,
+                   max_seconds: float = MAX_TIMELINE_SECONDS) -> list[Segment]:
+    """``(prompt, seconds)`` pairs (or ``{"prompt", "seconds"}`` mappings) -> segments laid end to end.
+
+    ValueError naming the segment (1-based) when a prompt is empty, a duration is not a number, is
+    shorter than ``min_frames`` or is not a whole number of tokens, or the total exceeds ``max_seconds``.
+    """
+    if isinstance(segments, str | Mapping) or not isinstance(segments, Sequence) or not segments:
+        raise ValueError(f"segments must be a non-empty list of (prompt, seconds), got {segments!r}")
+    token_s = frames_per_token / fps
+    out: list[Segment] = []
+    start = 0
+    for i, item in enumerate(segments):
+        prompt, seconds = _pair(i, item)
+        where = _label(i, prompt, seconds)
+        if not isinstance(prompt, str) or not prompt.strip():
+            raise ValueError(f"{where}: the prompt is empty; describe the motion, e.g. 'a person walks forward'")
+        if isinstance(seconds, bool) or not isinstance(seconds, int | float | np.integer | np.floating) \
+                or not math.isfinite(float(seconds)):
+            raise ValueError(f"{where}: the duration must be a number of seconds")
+        exact = float(seconds) * fps
+        frames = int(round(exact / frames_per_token)) * frames_per_token
+        if exact < min_frames - _FRAME_TOLERANCE:
+            raise ValueError(f"{where}: shorter than the model's minimum of {min_frames / fps:g} s "
+                             f"({min_frames} frames at {fps:g} fps)")
+        if abs(exact - frames) > _FRAME_TOLERANCE:
+            lo = max(math.floor(exact / frames_per_token) * frames_per_token, min_frames)
+            raise ValueError(f"{where}: {exact:g} frames is not a whole number of {frames_per_token}-frame tokens "
+                             f"({token_s:g} s); use {lo / fps:g} or {(lo + frames_per_token) / fps:g} s")
+        out.append(Segment(prompt.strip(), float(seconds), start, start + frames))
+        start += frames
+    if start / fps > max_seconds + 1e-9:
+        raise ValueError(f"segments: the timeline is {start / fps:g} s; at most {max_seconds:g} s")
+    return out
+
+
+def parse_segment(text: str) -> tuple[str, float]:
+    """``"a person jumps:5"`` -> ``("a person jumps", 5.0)`` (split at the last colon)."""
+    prompt, sep, seconds = text.rpartition(":")
+    try:
+        value = float(seconds)
+    except ValueError:
+        value = None
+    if not sep or value is None:
+        raise ValueError(f"timeline segment {text!r}: expected PROMPT:SECONDS, e.g. 'a person jumps:5'")
+    return prompt.strip(), value
+
+
+def read_segments(path: str | Path) -> list[tuple[str, float]]:
+    """Segments from a file: JSON (a list of ``{"prompt", "seconds"}`` or ``[prompt, seconds]``) or
+    text/TSV (one ``PROMPT<TAB>SECONDS`` or ``PROMPT:SECONDS`` per line; blank lines and ``#`` comments
+    skipped). Errors name the file (and the line)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read the timeline file ({exc.__class__.__name__})") from None
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+        if not isinstance(data, list):
+            raise ValueError(f"{path}: expected a JSON list of segments")
+        try:
+            return [_pair(i, item) for i, item in enumerate(data)]
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+    out = []
+    for n, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        if "\t" in line:
+            prompt, _, seconds = line.rpartition("\t")
+            line = f"{prompt}:{seconds}"
+        try:
+            out.append(parse_segment(line))
+        except ValueError as exc:
+            raise ValueError(f"{path}:{n}: {exc}") from None
+    if not out:
+        raise ValueError(f"{path}: no segments (one PROMPT<TAB>SECONDS per line)")
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Windows
+# ---------------------------------------------------------------------------
+
+
+def plan_windows(segment_tokens: Sequence[int], overlap_tokens: int, max_tokens: int = 49,
+                 min_tokens: int = 10) -> list[Window]:
+    """Windows of at most ``max_tokens``, aligned to the segments, each starting with
+    ``min(overlap_tokens, tokens so far)`` fixed tokens; a segment gets the fewest windows whose
+    new tokens, split as evenly as possible, fit."""
+    if not 0 <= overlap_tokens <= max_tokens - min_tokens:
+        raise ValueError(f"overlap_tokens must be 0..{max_tokens - min_tokens}, got {overlap_tokens}")
+    windows: list[Window] = []
+    done = 0
+    for s, n in enumerate(segment_tokens):
+        if n < min_tokens:
+            raise ValueError(f"segment {s + 1}: {n} tokens, fewer than the minimum {min_tokens}")
+        for m in range(1, n + 1):
+            plan, d, left = [], done, n
+            for j in range(m):
+                overlap, new = min(overlap_tokens, d), -(-left // (m - j))
+                plan.append((overlap, new))
+                d, left = d + new, left - new
+            if all(o + k <= max_tokens for o, k in plan):
+                break
+        for overlap, new in plan:
+            windows.append(Window(len(windows), s, done - overlap, overlap, new))
+            done += new
+    return windows
+
+
+def window_seed(seed: int, index: int) -> int:
+    """The seed of window ``index``: independent streams from one user seed."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+# ---------------------------------------------------------------------------
+# Decoding and seams
+# ---------------------------------------------------------------------------
+
+
+def timeline_tokens(windows: Sequence[Window], window_tokens: Sequence[torch.Tensor]) -> torch.Tensor:
+    """The new tokens of every window, end to end: (S, N)."""
+    return torch.cat([t[:, w.overlap:] for w, t in zip(windows, window_tokens, strict=True)], dim=1)
+
+
+def _decode(vq_vae, tokens: torch.Tensor) -> torch.Tensor:
+    device = vq_vae.mean.device
+    lengths = torch.full((tokens.shape[0],), tokens.shape[1] * vq_vae.config.frames_per_token, dtype=torch.long)
+    with torch.inference_mode():
+        return vq_vae.denormalize(vq_vae.decode(tokens.to(device), lengths)).float().cpu()
+
+
+def decode_timeline(vq_vae, windows: Sequence[Window], window_tokens: Sequence[torch.Tensor],
+                    mode: str = "whole") -> np.ndarray:
+    """De-normalised features (S, T, D) of a timeline.
+
+    ``"whole"``: the timeline's tokens decoded in one pass. ``"crossfade"``: each window decoded on
+    its own, its fixed frames blended linearly into what precedes (weight rising from 0 to 1 across
+    them); without overlap the windows simply abut.
+    """
+    if mode not in DECODE_MODES:
+        raise ValueError(f"decode must be one of {DECODE_MODES}, got {mode!r}")
+    if mode == "whole":
+        return _decode(vq_vae, timeline_tokens(windows, window_tokens)).numpy()
+    fpt = vq_vae.config.frames_per_token
+    parts: list[torch.Tensor] = []
+    for w, tokens in zip(windows, window_tokens, strict=True):
+        feats = _decode(vq_vae, tokens)
+        fixed = w.overlap * fpt
+        if fixed:
+            done = torch.cat(parts, dim=1)
+            weight = (torch.arange(fixed, dtype=torch.float32) + 0.5) / fixed
+            blended = (1 - weight)[None, :, None] * done[:, -fixed:] + weight[None, :, None] * feats[:, :fixed]
+            parts = [done[:, :-fixed], blended]
+        parts.append(feats[:, fixed:])
+    return torch.cat(parts, dim=1).numpy()
+
+
+def timeline_seams(joints: np.ndarray, seam_frames: Sequence[int], fps: float) -> list[list[SeamStatistics]]:
+    """``physics.seam_statistics`` of every sample (empty lists when there is no seam)."""
+    if not len(seam_frames):
+        return [[] for _ in range(len(joints))]
+    return [seam_statistics(j, list(seam_frames), fps) for j in joints]
+
+
+# ---------------------------------------------------------------------------
+# Generation
+# ---------------------------------------------------------------------------
+
+
+def generate_timeline(pipe, segments: Any, samples: int = 1, scale: float | None = None, steps: int | None = None,
+                      seed: int | None = None, overlap_tokens: int = DEFAULT_OVERLAP_TOKENS,
+                      callback: Callable[[int, int], bool | None] | None = None, *, guidance: str | None = None,
+                      decode: str = "whole") -> TimelineOutput:
+    """Generate ``samples`` motions following ``segments`` = ``[(prompt, seconds), ...]`` (module docstring).
+
+    Args:
+        pipe: an ``MDDPipeline``.
+        segments: ``(prompt, seconds)`` pairs; each at least 2 s and a multiple of 0.2 s (at 20 fps).
+        samples, scale, steps, guidance: as ``MDDPipeline.__call__`` (the same for every window).
+        seed: repeats the timeline; None draws one (returned in ``TimelineOutput.seed``).
+        overlap_tokens: tokens (4 frames each) of each window fixed to the previous window's end.
+        callback: ``callback(step, total)`` over all windows' steps; returning False cancels
+            (``GenerationCancelled``, nothing returned).
+        decode: ``"whole"`` (one decoding pass, the default) or ``"crossfade"``.
+    """
+    from mdd_core import pipeline as P
+
+    fpt = pipe.frames_per_token
+    parts = check_segments(segments, pipe.fps, min_frames=pipe.min_frames, frames_per_token=fpt)
+    P.check_samples(samples)
+    if scale is not None:
+        P.check_scale(scale)
+    steps = P.check_steps(pipe.sampling["steps"] if steps is None else steps, pipe.schedule.num_timesteps)
+    seed = secrets.randbits(63) if seed is None else P.check_seed(seed)
+    if isinstance(overlap_tokens, bool) or not isinstance(overlap_tokens, int | np.integer):
+        raise ValueError(f"overlap_tokens must be a whole number of tokens, got {overlap_tokens!r}")
+    if decode not in DECODE_MODES:
+        raise ValueError(f"decode must be one of {DECODE_MODES}, got {decode!r}")
+    if callback is not None and not callable(callback):
+        raise ValueError(f"callback must be callable, got {callback!r}")
+    _check_prompt_lengths(pipe, parts)
+    windows = plan_windows([s.frames // fpt for s in parts], int(overlap_tokens), pipe.max_frames // fpt,
+                           pipe.min_frames // fpt)
+
+    total = steps * len(windows)
+    generated: list[torch.Tensor] = []
+    so_far = torch.zeros(samples, 0, dtype=torch.long)
+    for w in windows:
+        fixed_tokens = fixed_mask = None
+        if w.overlap:
+            fixed_tokens = torch.zeros(samples, w.tokens, dtype=torch.long)
+            fixed_tokens[:, : w.overlap] = so_far[:, -w.overlap:]
+            fixed_mask = torch.zeros(samples, w.tokens, dtype=torch.bool)
+            fixed_mask[:, : w.overlap] = True
+        on_step = None
+        if callback is not None:
+            offset = w.index * steps
+            on_step = lambda i, n, offset=offset: callback(offset + i, total)  # noqa: E731
+        out = pipe(parts[w.segment].prompt, length=w.tokens * fpt, samples=samples, scale=scale, steps=steps,
+                   seed=window_seed(seed, w.index), callback=on_step, fixed_tokens=fixed_tokens,
+                   fixed_mask=fixed_mask, guidance=guidance)
+        generated.append(out.tokens)
+        so_far = torch.cat([so_far, out.tokens[:, w.overlap:]], dim=1)
+
+    features = decode_timeline(pipe.vq_vae, windows, generated, decode)
+    joints = features_to_joints(features, pipe.skeleton).astype(np.float32)
+    result = TimelineOutput(tokens=so_far, features=features, joints=joints, segments=parts, windows=windows,
+                            window_tokens=generated, seams=[], seed=seed, fps=pipe.fps, frames_per_token=fpt,
+                            overlap_tokens=int(overlap_tokens), decode=decode)
+    result.seams = timeline_seams(joints, result.seam_frames, pipe.fps)
+    return result
+
+
+def _check_prompt_lengths(pipe, segments: list[Segment]) -> None:
+    """Every prompt fits the text encoder: checked before the first window runs."""
+    prompts = [s.prompt for s in segments]
+    counts = [len(ids) for ids in pipe.text_encoder.tokenizer(prompts)["input_ids"]]
+    for i, (s, n) in enumerate(zip(segments, counts, strict=True)):
+        if n > pipe.text_encoder.max_tokens:
+            raise ValueError(f"{_label(i, s.prompt, s.seconds)}: the prompt has {n} tokens; the text encoder "
+                             f"accepts at most {pipe.text_encoder.max_tokens}")
