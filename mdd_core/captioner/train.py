@@ -1,0 +1,223 @@
+"""``mdd caption-train``: tune the motion captioner on rendered frames of curated clips and their captions.
+
+::
+
+    python -m blender_addon.render CURATED --out FRAMES           # once: frames of every clip
+    mdd caption-train --frames FRAMES --dataset CURATED --out runs/captioner [--preset tiny] [--resume]
+    mdd caption-train ... --preset paper --blip2 /path/to/blip2-opt-2.7b   # the paper's BLIP-2 (GPU)
+
+Items are (clip, whole-clip caption) pairs of the train split; each step draws a batch from an
+epoch permutation (:class:`EpochSampler`: a function of the step, so resume is exact). The loss is
+the language model's next-token loss on the caption (paper eq. 6); validation is the same loss on
+fixed val batches. The shared loop runs it: AdamW, warm-up + cosine decay, gradient clipping,
+checkpoints in ``OUT/checkpoints``, ``OUT/metrics.jsonl``. ``OUT/captioner`` (``save_pretrained``)
+is the result; the tiny preset's word-level tokenizer is built from the train captions once and kept
+in ``OUT/tokenizer`` so a resumed run uses the same one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mdd_core.captioner.data import CaptionPairs
+from mdd_core.captioner.model import CaptionerConfig, MotionCaptioner, build_word_tokenizer
+from mdd_core.config import ConfigBase, atomic_write_text
+from mdd_core.data.humanml3d import HumanML3DFolder
+from mdd_core.errors import DatasetError
+from mdd_core.training import ddp
+from mdd_core.training.loop import LoopConfig, fit
+from mdd_core.training.sampler import EpochSampler, shard
+
+PRESETS = ("tiny", "paper")
+
+
+@dataclasses.dataclass
+class CaptionTrainOptions(ConfigBase):
+    """What decides the trained captioner (``OUT/options.json``; a resume must match it but for ``steps``)."""
+
+    frames: str = ""
+    dataset: str = ""
+    preset: str = "tiny"
+    blip2: str = ""  # the paper preset's BLIP-2 folder
+    num_frames: int = 8
+    image_size: int = 64  # tiny preset; the paper preset uses BLIP-2's 224
+    width: int = 128  # tiny preset
+    layers: int = 2  # tiny preset
+    steps: int = 3000
+    batch_size: int = 16
+    lr: float = 5e-4
+    warmup_steps: int = 200
+    weight_decay: float = 0.05
+    grad_clip: float = 1.0
+    val_every: int = 250
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {PRESETS}, got {self.preset!r}")
+        if self.preset == "paper" and not self.blip2:
+            raise ValueError("the paper preset needs --blip2 FOLDER (BLIP-2 ViT-G + OPT-2.7B weights)")
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError("steps and batch_size must be >= 1")
+
+
+def _check_out(opts: CaptionTrainOptions, out: Path, resume: bool) -> None:
+    saved = out / "options.json"
+    if resume and saved.is_file():
+        old, new = CaptionTrainOptions.load(saved).to_dict(), opts.to_dict()
+        changed = sorted(k for k in new if k != "steps" and old.get(k) != new[k])
+        if changed:
+            raise ValueError(f"--resume: {out} was trained with other options ({', '.join(changed)}); "
+                             "only --steps may change")
+    elif out.exists() and any(out.iterdir()):
+        raise ValueError(f"--out {out}: not empty; pass --resume to continue that run, or choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    opts.save(saved)
+
+
+def build_model(opts: CaptionTrainOptions, train: CaptionPairs | None, out: Path) -> MotionCaptioner:
+    """The preset's captioner, seeded; the tiny tokenizer comes from ``OUT/tokenizer`` or the train captions."""
+    from transformers import AutoTokenizer
+
+    torch.manual_seed(opts.seed)
+    if opts.preset == "paper":
+        config = CaptionerConfig.paper(opts.blip2, num_frames=opts.num_frames)
+        return MotionCaptioner(config, AutoTokenizer.from_pretrained(opts.blip2))
+    tok_dir = out / "tokenizer"
+    if tok_dir.is_dir():
+        tokenizer = AutoTokenizer.from_pretrained(str(tok_dir))
+    else:
+        if train is None:
+            raise ValueError("build_model: the tiny preset needs the train captions to build its tokenizer")
+        tokenizer = build_word_tokenizer([t for texts in train.captions for t in texts])
+        tokenizer.save_pretrained(str(tok_dir))
+    config = CaptionerConfig.tiny(len(tokenizer), num_frames=opts.num_frames, image_size=opts.image_size,
+                                  width=opts.width, layers=opts.layers)
+    return MotionCaptioner(config, tokenizer)
+
+
+def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool = False, device: str | None = None,
+                    progress: bool = True, stop_after: int | None = None) -> dict:
+    """Train, then write ``OUT/captioner`` and ``OUT/training.json``; returns the summary."""
+    out = Path(out)
+    info = ddp.setup(device)
+    try:
+        if info.is_main:
+            _check_out(opts, out, resume)
+        ddp.barrier(info)
+        dataset = HumanML3DFolder(opts.dataset)
+        size = opts.image_size
+        if opts.preset == "paper":
+            size = CaptionerConfig.paper(opts.blip2, num_frames=opts.num_frames).image_size
+        train = CaptionPairs.load(opts.frames, dataset, "train", opts.num_frames, size)
+        try:
+            val = CaptionPairs.load(opts.frames, dataset, "val", opts.num_frames, size)
+        except DatasetError:
+            val = None
+        model = build_model(opts, train, out)
+        c = model.config
+        if opts.batch_size % info.world_size:
+            raise ValueError(f"--batch-size {opts.batch_size} must divide among {info.world_size} processes")
+        sampler = EpochSampler(len(train), opts.batch_size, opts.seed)
+
+        def get_batch(step: int) -> tuple[torch.Tensor, list[str]]:
+            idx = shard(sampler.indices(step), info.rank, info.world_size)
+            frames, texts = train.batch(idx, c.image_mean, c.image_std)
+            return frames.to(info.device), texts
+
+        def loss_fn(m: torch.nn.Module, batch: tuple[torch.Tensor, list[str]]):  # noqa: ANN202
+            loss = m(*batch)
+            return loss, {"loss": loss.detach()}
+
+        val_batches = []
+        if val is not None:
+            order = np.random.default_rng([opts.seed, 2]).permutation(len(val))[: 8 * opts.batch_size]
+            val_batches = [order[k : k + opts.batch_size] for k in range(0, len(order), opts.batch_size)]
+
+        def validate(m: MotionCaptioner, step: int) -> dict[str, float]:
+            losses = [float(m(*_to(val.batch(b, c.image_mean, c.image_std), info.device))) for b in val_batches]
+            return {"val_loss": float(np.mean(losses))}
+
+        loop = LoopConfig(total_steps=opts.steps, lr=opts.lr, betas=(0.9, 0.999), weight_decay=opts.weight_decay,
+                          schedule="cosine", warmup_steps=opts.warmup_steps, min_lr=opts.lr * 0.05,
+                          grad_clip=opts.grad_clip, log_every=min(50, opts.steps), val_every=opts.val_every,
+                          ckpt_every=min(1000, opts.steps), seed=opts.seed, progress=progress)
+        result = fit(model, loss_fn, get_batch, loop, out, info=info,
+                     validate=validate if val_batches else None, resume=resume, stop_after=stop_after)
+        summary = {"step": result.step, "interrupted": result.interrupted, "metrics": result.metrics,
+                   "train_pairs": len(train), "train_clips": len(train.clip_ids),
+                   "val_pairs": len(val) if val is not None else 0,
+                   "parameters": sum(p.numel() for p in model.parameters()),
+                   "trainable": sum(p.numel() for p in model.parameters() if p.requires_grad)}
+        if info.is_main and not result.interrupted and result.step >= opts.steps:
+            model.save_pretrained(out / "captioner")
+            atomic_write_text(out / "training.json", json.dumps(summary, indent=2) + "\n")
+        return summary
+    finally:
+        ddp.teardown()
+
+
+def _to(batch: tuple[torch.Tensor, list[str]], device: torch.device) -> tuple[torch.Tensor, list[str]]:
+    return batch[0].to(device), batch[1]
+
+
+# -- command line ------------------------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = CaptionTrainOptions()
+    p.add_argument("--frames", required=True, help="rendered frames (python -m blender_addon.render DATASET --out)")
+    p.add_argument("--dataset", required=True, help="the curated dataset whose clips were rendered")
+    p.add_argument("--out", required=True, help="run folder: checkpoints/, metrics.jsonl, captioner/")
+    p.add_argument("--preset", choices=PRESETS, default=d.preset,
+                   help="tiny: small random-init parts (CPU); paper: BLIP-2 from --blip2, LM frozen")
+    p.add_argument("--blip2", default="", help="local BLIP-2 folder (ViT-G + OPT-2.7B) for --preset paper")
+    p.add_argument("--num-frames", type=int, default=d.num_frames, help="frames per clip the model reads")
+    p.add_argument("--image-size", type=int, default=d.image_size, help="tiny preset: frames resized to this")
+    p.add_argument("--width", type=int, default=d.width, help="tiny preset: width of every part")
+    p.add_argument("--layers", type=int, default=d.layers, help="tiny preset: layers of every part")
+    p.add_argument("--steps", type=int, default=d.steps)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
+    p.add_argument("--weight-decay", type=float, default=d.weight_decay)
+    p.add_argument("--grad-clip", type=float, default=d.grad_clip)
+    p.add_argument("--val-every", type=int, default=d.val_every)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def options_from_args(args: argparse.Namespace) -> CaptionTrainOptions:
+    def resolved(path: str) -> str:
+        return str(Path(path).resolve()) if path else ""
+
+    return CaptionTrainOptions(
+        frames=resolved(args.frames), dataset=resolved(args.dataset), preset=args.preset, blip2=resolved(args.blip2),
+        num_frames=args.num_frames, image_size=args.image_size, width=args.width, layers=args.layers,
+        steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup_steps,
+        weight_decay=args.weight_decay, grad_clip=args.grad_clip, val_every=args.val_every, seed=args.seed,
+    )  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    summary = train_captioner(options_from_args(args), args.out, resume=args.resume, device=args.device,
+                              progress=not args.no_progress)
+    if summary["interrupted"]:
+        print(f"caption-train: stopped at step {summary['step']}; continue with --resume")
+        return 130
+    val = summary["metrics"].get("val_loss")
+    print(f"caption-train: captioner in {Path(args.out) / 'captioner'} after {summary['step']} steps "
+          f"({summary['train_pairs']} pairs of {summary['train_clips']} clips"
+          + (f"; val loss {val:.3f})" if val is not None else ")"))
+    return 0
+
+
+__all__ = ["CaptionTrainOptions", "build_model", "train_captioner", "add_arguments", "run"]

@@ -1,0 +1,59 @@
+"""mdd wmc: render -> caption -> filter in one command (needs bpy: the render runs in a child process)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+import pytest
+import torch
+from captioner_helpers import CAPTIONS, NUM_FRAMES, tiny_model, write_dataset
+
+from mdd_core.captioner import render_cmd, wmc
+from mdd_core.data.humanml3d import HumanML3DFolder
+
+
+def test_render_command_runs_the_blender_module():
+    cmd = render_cmd.render_command("DS", "FR", frames=4, size=32, split="val", limit=3, progress=False)
+    assert cmd[:3] == [sys.executable, "-m", "blender_addon.render"]
+    assert cmd[3:] == ["DS", "--out", "FR", "--frames", "4", "--size", "32", "--split", "val", "--limit", "3",
+                       "--no-progress"]
+
+
+def _tiny_evaluator(folder):
+    from mdd_core.evaluation.evaluator import EvaluatorConfig, MotionTextEvaluator
+    from mdd_core.evaluation.train import save_evaluator_bundle
+    from mdd_core.evaluation.words import WordVectorizer
+
+    torch.manual_seed(0)
+    config = EvaluatorConfig(dim_word=8, dim_text_hidden=8, dim_motion_hidden=8, dim_coemb_hidden=8,
+                             dim_movement_enc_hidden=8, dim_movement_latent=8)
+    words = ["sos", "eos", "unk", "a", "person", "walk", "jump", "wave"]
+    vectors = np.random.default_rng(0).normal(size=(len(words), 8)).astype(np.float32)
+    save_evaluator_bundle(folder, MotionTextEvaluator(config), WordVectorizer(words, vectors),
+                          {"tagger": "lexicon"}, {})
+    return folder
+
+
+@pytest.mark.blender
+def test_wmc_builds_an_automatic_dataset_from_motions(tmp_path):
+    pytest.importorskip("bpy")
+    motions = write_dataset(tmp_path / "motions", source="unlabelled mocap", licence="research only")
+    captioner = tiny_model().save_pretrained(tmp_path / "captioner")
+    evaluator = _tiny_evaluator(tmp_path / "evaluator")
+    p = argparse.ArgumentParser()
+    wmc.add_arguments(p)
+    out = tmp_path / "auto"
+    argv = ["--motions", str(motions), "--captioner", str(captioner), "--evaluator", str(evaluator),
+            "--out", str(out), "--threshold", "1e9", "--size", "32", "--per-clip", "2", "--no-progress"]
+    assert wmc.run(p.parse_args(argv)) == 0
+    auto = HumanML3DFolder(out)
+    assert auto.info.caption_kind == "automatic" and auto.info.licence == "research only"
+    frames = tmp_path / "auto.work" / "frames"
+    assert sorted(d.name for d in frames.iterdir() if d.is_dir()) == sorted(CAPTIONS)
+    assert len(list((frames / "walk").glob("frame_*.png"))) == NUM_FRAMES
+    pairs = json.loads((out / "wmc.json").read_text())["pairs"]
+    assert pairs and all(p["kept"] and p["mm_dist"] > 0 for p in pairs)
+    assert set(auto.ids("train")) | set(auto.ids("val")) == set(CAPTIONS)
