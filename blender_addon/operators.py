@@ -8,7 +8,7 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy.props import StringProperty
+from bpy.props import EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import export, modal, posemath
@@ -16,17 +16,20 @@ from .generate import (
     GenerateRequest,
     GenerationCancelled,
     ModelUnavailableError,
+    TimelineRequest,
     find_generate_fn,
+    find_timeline_fn,
     generate_into_scene,
     start_job,
 )
 from .keying import activate_sample, key_motion
-from .properties import addon_name, bone_mapping, length_frames
+from .properties import addon_name, bone_mapping, length_frames, timeline_segments
 from .retarget import guess_mapping, retarget_motion
 from .rig import build_rig, is_smpl_rig
 
-__all__ = ["MDD_OT_generate", "MDD_OT_cancel_generate", "key_generated", "MDD_OT_create_rig", "MDD_OT_import_joints",
-           "MDD_OT_export_motion", "MDD_OT_activate_sample", "MDD_OT_fill_bone_map", "classes"]  # fmt: skip
+__all__ = ["MDD_OT_generate", "MDD_OT_cancel_generate", "key_generated", "settings_request", "MDD_OT_create_rig",
+           "MDD_OT_import_joints", "MDD_OT_export_motion", "MDD_OT_activate_sample", "MDD_OT_fill_bone_map",
+           "MDD_OT_segment_add", "MDD_OT_segment_remove", "MDD_OT_segment_move", "classes"]  # fmt: skip
 
 _EXPECTED = (ValueError, OSError, RuntimeError, ModelUnavailableError)
 
@@ -54,8 +57,12 @@ def _keyer(context: bpy.types.Context):
     return key
 
 
-def _settings_request(context: bpy.types.Context) -> GenerateRequest:
+def settings_request(context: bpy.types.Context) -> GenerateRequest | TimelineRequest:
+    """The panel's settings as a request: one prompt, or the timeline's segments (``Scene.mdd.mode``)."""
     s = context.scene.mdd
+    if s.mode == "TIMELINE":
+        return TimelineRequest(timeline_segments(s), samples=s.samples, scale=s.guidance_scale, steps=s.steps,
+                               seed=s.seed, in_place=s.in_place, overlap=s.overlap)  # fmt: skip
     return GenerateRequest(prompt=s.prompt, length=length_frames(s), samples=s.samples, scale=s.guidance_scale,
                            steps=s.steps, seed=s.seed, in_place=s.in_place)  # fmt: skip
 
@@ -68,18 +75,22 @@ def _backend(context: bpy.types.Context) -> tuple[str, str, str]:
     return model_dir, getattr(prefs, "device", "CPU"), python
 
 
-def key_generated(context: bpy.types.Context, request: GenerateRequest, joints: np.ndarray,
+def key_generated(context: bpy.types.Context, request: GenerateRequest | TimelineRequest, joints: np.ndarray,
                   report=None) -> str:  # fmt: skip
     """Key finished joints onto the panel's target (or a new rig); returns the message for the report."""
     s = context.scene.mdd
     keyed = generate_into_scene(context.scene, request, lambda *_: joints, target=s.target, keyer=_keyer(context),
                                 report=report)  # fmt: skip
     s.target = keyed.obj
-    return f"{len(keyed.actions)} sample(s) keyed on {keyed.obj.name}: {', '.join(a.name for a in keyed.actions)}"
+    message = f"{len(keyed.actions)} sample(s) keyed on {keyed.obj.name}: {', '.join(a.name for a in keyed.actions)}"
+    if isinstance(request, TimelineRequest):
+        message += f"; {len(request.segments)} segment(s), {request.length} frames, markers at frames " + \
+            ", ".join(str(1 + f) for f in request.starts)
+    return message
 
 
 class MDD_OT_generate(bpy.types.Operator):
-    """Generate motions from the prompt and key each onto its own action and NLA track"""
+    """Generate motions from the prompt or the timeline; each sample gets its own action and NLA track"""
 
     bl_idname = "mdd.generate"
     bl_label = "Generate"
@@ -87,17 +98,19 @@ class MDD_OT_generate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return context.scene is not None and bool(context.scene.mdd.prompt.strip()) and modal.active() is None
+        if context.scene is None or modal.active() is not None:
+            return False
+        s = context.scene.mdd
+        return len(s.segments) > 0 if s.mode == "TIMELINE" else bool(s.prompt.strip())
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         """Blocking: background mode and scripts. In process when torch and mdd_core import here, else the worker."""
-        request = _settings_request(context)
+        request = settings_request(context)
         model_dir, device, python = _backend(context)
         try:
             request.check()
-            fn = find_generate_fn(model_dir, device, worker_python=python)
-            joints = fn(request.prompt, request.length, request.samples, request.scale, request.steps, request.seed,
-                        None)  # fmt: skip
+            find = find_timeline_fn if isinstance(request, TimelineRequest) else find_generate_fn
+            joints = request.run(find(model_dir, device, worker_python=python))
             self.report({"INFO"}, key_generated(context, request, joints, report=self.report))
         except GenerationCancelled as err:
             self.report({"WARNING"}, str(err))
@@ -110,7 +123,7 @@ class MDD_OT_generate(bpy.types.Operator):
         """Non-blocking (the UI): a worker job, a modal timer, progress; Esc or Cancel stops it."""
         if bpy.app.background:
             return self.execute(context)
-        request = _settings_request(context)
+        request = settings_request(context)
         model_dir, device, python = _backend(context)
         try:
             job = start_job(request, model_dir, device, python)
@@ -129,7 +142,8 @@ class MDD_OT_generate(bpy.types.Operator):
         self._run.close()  # Blender ended the operator (file load, window closed)
 
 
-def _done(context: bpy.types.Context, joints: np.ndarray, *, request: GenerateRequest, report) -> str:
+def _done(context: bpy.types.Context, joints: np.ndarray, *, request: GenerateRequest | TimelineRequest,
+          report) -> str:  # fmt: skip
     return key_generated(context, request, joints, report=report)
 
 
@@ -268,5 +282,71 @@ class MDD_OT_fill_bone_map(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class MDD_OT_segment_add(bpy.types.Operator):
+    """Add a timeline segment after the selected one (a copy of it; the first one takes the prompt)"""
+
+    bl_idname = "mdd.segment_add"
+    bl_label = "Add Segment"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        s = context.scene.mdd
+        rows = s.segments
+        source = rows[s.segment_index] if 0 <= s.segment_index < len(rows) else None
+        row = rows.add()
+        if source is not None:
+            row.prompt, row.seconds = source.prompt, source.seconds
+        else:
+            row.prompt = s.prompt
+        where = s.segment_index + 1 if source is not None else len(rows) - 1
+        rows.move(len(rows) - 1, where)
+        s.segment_index = where
+        return {"FINISHED"}
+
+
+class MDD_OT_segment_remove(bpy.types.Operator):
+    """Remove the selected timeline segment"""
+
+    bl_idname = "mdd.segment_remove"
+    bl_label = "Remove Segment"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        s = context.scene.mdd
+        return 0 <= s.segment_index < len(s.segments)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        s = context.scene.mdd
+        s.segments.remove(s.segment_index)
+        s.segment_index = max(0, min(s.segment_index, len(s.segments) - 1))
+        return {"FINISHED"}
+
+
+class MDD_OT_segment_move(bpy.types.Operator):
+    """Move the selected timeline segment earlier or later"""
+
+    bl_idname = "mdd.segment_move"
+    bl_label = "Move Segment"
+    bl_options = {"REGISTER", "UNDO"}
+
+    direction: EnumProperty(items=(("UP", "Up", "Earlier"), ("DOWN", "Down", "Later")), name="Direction")
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        s = context.scene.mdd
+        return 0 <= s.segment_index < len(s.segments) and len(s.segments) > 1
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        s = context.scene.mdd
+        to = s.segment_index + (-1 if self.direction == "UP" else 1)
+        if not 0 <= to < len(s.segments):
+            return {"CANCELLED"}
+        s.segments.move(s.segment_index, to)
+        s.segment_index = to
+        return {"FINISHED"}
+
+
 classes = (MDD_OT_generate, MDD_OT_cancel_generate, MDD_OT_create_rig, MDD_OT_import_joints, MDD_OT_export_motion,
-           MDD_OT_activate_sample, MDD_OT_fill_bone_map)  # fmt: skip
+           MDD_OT_activate_sample, MDD_OT_fill_bone_map, MDD_OT_segment_add, MDD_OT_segment_remove,
+           MDD_OT_segment_move)  # fmt: skip

@@ -5,8 +5,35 @@ from __future__ import annotations
 import bpy
 
 from . import modal
+from .keying import FPS
+from .properties import timeline_segments
 
-__all__ = ["MDD_PT_main", "classes"]
+__all__ = ["MDD_UL_segments", "MDD_PT_main", "classes"]
+
+
+class MDD_UL_segments(bpy.types.UIList):
+    """The timeline's rows: prompt and seconds, editable in place."""
+
+    bl_idname = "MDD_UL_segments"
+
+    def draw_item(self, _context, layout, _data, item, _icon, _active_data, _active_prop, _index=0, _flt_flag=0):
+        row = layout.row(align=True)
+        row.prop(item, "prompt", text="", emboss=False)
+        row.prop(item, "seconds", text="")
+
+
+def _draw_timeline(layout: bpy.types.UILayout, s: bpy.types.PropertyGroup) -> None:
+    row = layout.row()
+    row.template_list("MDD_UL_segments", "", s, "segments", s, "segment_index", rows=3)
+    col = row.column(align=True)
+    col.operator("mdd.segment_add", text="", icon="ADD")
+    col.operator("mdd.segment_remove", text="", icon="REMOVE")
+    col.separator()
+    col.operator("mdd.segment_move", text="", icon="TRIA_UP").direction = "UP"
+    col.operator("mdd.segment_move", text="", icon="TRIA_DOWN").direction = "DOWN"
+    frames = sum(f for _, f in timeline_segments(s))
+    layout.label(text=f"{len(s.segments)} segment(s), {frames / FPS:g} s ({frames} frames)", icon="TIME")
+    layout.prop(s, "overlap")
 
 
 class MDD_PT_main(bpy.types.Panel):
@@ -19,10 +46,14 @@ class MDD_PT_main(bpy.types.Panel):
     def draw(self, context: bpy.types.Context) -> None:
         s = context.scene.mdd
         layout = self.layout
-        layout.prop(s, "prompt", text="")
-        row = layout.row(align=True)
-        row.prop(s, "length_unit", expand=True)
-        layout.prop(s, "length_seconds" if s.length_unit == "SECONDS" else "length_frames")
+        layout.row(align=True).prop(s, "mode", expand=True)
+        if s.mode == "TIMELINE":
+            _draw_timeline(layout, s)
+        else:
+            layout.prop(s, "prompt", text="")
+            row = layout.row(align=True)
+            row.prop(s, "length_unit", expand=True)
+            layout.prop(s, "length_seconds" if s.length_unit == "SECONDS" else "length_frames")
         col = layout.column(align=True)
         col.prop(s, "samples")
         col.prop(s, "guidance_scale")
@@ -57,4 +88,4 @@ class MDD_PT_main(bpy.types.Panel):
         col.operator("mdd.export_motion", icon="EXPORT")
 
 
-classes = (MDD_PT_main,)
+classes = (MDD_UL_segments, MDD_PT_main)

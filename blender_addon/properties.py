@@ -15,10 +15,13 @@ from bpy.props import (
 
 from .keying import FPS
 
-__all__ = ["MDD_PG_bone_pair", "MDD_PG_settings", "MDD_AddonPreferences", "classes", "length_frames", "addon_name",
-           "bone_mapping"]  # fmt: skip
+__all__ = ["MDD_PG_bone_pair", "MDD_PG_segment", "MDD_PG_settings", "MDD_AddonPreferences", "classes",
+           "length_frames", "segment_frames", "timeline_segments", "addon_name", "bone_mapping"]  # fmt: skip
 
 MIN_FRAMES, MAX_FRAMES, FRAMES_PER_TOKEN = 40, 196, 4  # SPEC §8: 40..196 frames, a multiple of 4
+# As mdd_core.timeline's MAX_TIMELINE_SECONDS and DEFAULT_OVERLAP_TOKENS: that module needs torch, Blender may lack it
+MAX_TIMELINE_SECONDS = 600.0
+DEFAULT_OVERLAP_TOKENS = 4
 
 
 def addon_name() -> str:
@@ -37,10 +40,33 @@ class MDD_PG_bone_pair(bpy.types.PropertyGroup):
     bone: StringProperty(name="Bone", description="Bone of the target armature that follows this joint")
 
 
+class MDD_PG_segment(bpy.types.PropertyGroup):
+    """One row of the timeline: a prompt and how long it lasts."""
+
+    prompt: StringProperty(name="Prompt", description="Text describing this part of the motion",
+                           default="a person walks forward")  # fmt: skip
+    seconds: FloatProperty(
+        name="Seconds", description="How long this prompt lasts (at least 2 s; rounded to 0.2 s, one token)",
+        min=MIN_FRAMES / FPS, max=MAX_TIMELINE_SECONDS, default=4.0, step=20, precision=1, unit="TIME_ABSOLUTE",
+    )  # fmt: skip
+
+
 class MDD_PG_settings(bpy.types.PropertyGroup):
     """What the panel's Generate button uses."""
 
+    mode: EnumProperty(
+        name="Mode", description="One prompt, or several prompts in sequence (a timeline)",
+        items=(("PROMPT", "Prompt", "One prompt, 2 to 9.8 s"),
+               ("TIMELINE", "Timeline", "Prompts in sequence, each at least 2 s, up to 10 minutes in all")),
+        default="PROMPT",
+    )  # fmt: skip
     prompt: StringProperty(name="Prompt", description="Text describing the motion", default="a person walks forward")
+    segments: CollectionProperty(type=MDD_PG_segment, name="Timeline", description="Prompts in sequence")
+    segment_index: IntProperty(name="Segment", description="The selected segment", min=0, default=0)
+    overlap: IntProperty(
+        name="Overlap", description="Tokens (4 frames each) at each window's start kept from the previous window, "
+        "so that the motion continues across windows", min=0, max=39, default=DEFAULT_OVERLAP_TOKENS,
+    )  # fmt: skip
     length_unit: EnumProperty(
         name="Length in",
         description="Give the motion's length in seconds or in frames (20 fps)",
@@ -113,10 +139,21 @@ def length_frames(settings: MDD_PG_settings) -> int:
     return int(min(MAX_FRAMES, max(MIN_FRAMES, n)))
 
 
+def segment_frames(seconds: float) -> int:
+    """A segment's length in frames: at least 40, rounded to the nearest multiple of 4 (one token, 0.2 s)."""
+    n = FRAMES_PER_TOKEN * round(seconds * FPS / FRAMES_PER_TOKEN)
+    return int(max(MIN_FRAMES, n))
+
+
+def timeline_segments(settings: MDD_PG_settings) -> tuple[tuple[str, int], ...]:
+    """The timeline's rows as ((prompt, frames), ...)."""
+    return tuple((row.prompt, segment_frames(row.seconds)) for row in settings.segments)
+
+
 def bone_mapping(settings: MDD_PG_settings) -> dict[str, str] | None:
     """The bone map as a dict (None when it is empty: then a preset is guessed)."""
     rows = {row.joint: row.bone for row in settings.bone_map}
     return rows or None
 
 
-classes = (MDD_PG_bone_pair, MDD_PG_settings, MDD_AddonPreferences)
+classes = (MDD_PG_bone_pair, MDD_PG_segment, MDD_PG_settings, MDD_AddonPreferences)

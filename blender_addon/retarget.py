@@ -47,6 +47,7 @@ def retarget_motion(
     name: str,
     mapping: Mapping[str, str] | None = None,
     foot_lock: bool = True,
+    contacts: np.ndarray | None = None,
     in_place: bool = False,
     scene: bpy.types.Scene | None = None,
     active: int = 0,
@@ -56,7 +57,9 @@ def retarget_motion(
     """Key SMPL-22 ``joints`` ((S, T, 22, 3) or (T, 22, 3), metres, Y up, 20 fps) onto armature ``obj``.
 
     ``mapping=None`` uses the best-matching preset. Bones between mapped ones stay
-    unposed. On any error the scene is left as it was.
+    unposed. ``foot_lock`` pins the feet where they are in contact: ``contacts`` ((S, T, 2) or
+    (T, 2) bool, left and right) says where, else ``retarget_math.foot_contacts`` finds them.
+    On any error the scene is left as it was.
     """
     if mapping is None:
         _, mapping = guess_mapping(obj)
@@ -68,7 +71,16 @@ def retarget_motion(
         joints = pm.in_place(joints)
     motion = _armature_space(obj, joints)
     scale = rm.leg_length(rest.heads) / rm.leg_length(motion)
-    contacts = rm.foot_contacts(joints) if foot_lock else None
+    if not foot_lock:
+        contacts = None
+    elif contacts is None:
+        contacts = rm.foot_contacts(joints)
+    else:
+        contacts = np.asarray(contacts, dtype=bool)
+        contacts = contacts[None] if contacts.ndim == 2 else contacts
+        if contacts.shape != (*joints.shape[:2], 2):
+            raise ValueError(f"contacts: expected ({joints.shape[0]}, {joints.shape[1]}, 2) left/right flags, "
+                             f"got {contacts.shape}")  # fmt: skip
     positions = rm.retarget_positions(motion, rest, root_scale=scale, contacts=contacts)
     pose = pm.solve_pose(positions, rest)
     solved = SolvedMotion(pose, [[] for _ in range(len(joints))], tuple(mapping[j] for j in pm.JOINT_NAMES))

@@ -37,6 +37,11 @@ PRESETS: dict[str, dict[str, str]] = {
     "MIXAMO": dict(zip(pm.JOINT_NAMES, _MIXAMO, strict=True)),
     "RIGIFY": dict(zip(pm.JOINT_NAMES, _RIGIFY, strict=True)),
 }
+# HumanML3D's contact test (REFERENCE §59): squared displacement per frame below 0.002 m², i.e. slower than
+# sqrt(0.002) m per frame = 0.89 m/s at 20 fps. Slower thresholds (0.25 m/s) miss the feet that skate
+# (GMD counts > 0.5 m/s), and pinning them is what the lock is for (benchmarks/foot_lock.py).
+CONTACT_SPEED_M_S = float(np.sqrt(0.002) * 20.0)
+CONTACT_HEIGHT_M = 0.05
 _LEGS = ((pm.L_HIP, pm.L_KNEE, pm.L_ANKLE, pm.L_FOOT), (pm.R_HIP, pm.R_KNEE, pm.R_ANKLE, pm.R_FOOT))
 
 
@@ -115,8 +120,10 @@ def to_target_proportions(joints: np.ndarray, rest: pm.RestPose, root: np.ndarra
     return out
 
 
-def foot_contacts(joints_y: np.ndarray, *, speed: float = 0.25, height: float = 0.05, fps: float = 20.0) -> np.ndarray:
-    """(..., T, 2) bool, left and right: ankle slower than ``speed`` m/s and within ``height`` m of its lowest.
+def foot_contacts(joints_y: np.ndarray, *, speed: float = CONTACT_SPEED_M_S, height: float = CONTACT_HEIGHT_M,
+                  fps: float = 20.0) -> np.ndarray:  # fmt: skip
+    """(..., T, 2) bool, left and right: ankle slower than ``speed`` m/s (HumanML3D's contact threshold,
+    0.89 m/s) and within ``height`` m of its lowest.
 
     ``joints_y`` (..., T, 22, 3) are metres, Y up. The speed is the forward difference
     (the last frame repeats the one before), as HumanML3D's contact labels are.

@@ -3,8 +3,9 @@
 ``WorkerClient`` runs ``<python> -m mdd_core.worker`` and turns its stdout into a queue of
 events (a reader thread; ``bpy`` is never touched off the main thread). ``GenerationJob``
 is one generate request on a worker, advanced either by ``poll()`` from a modal operator's
-timer (never blocks) or by ``wait()`` (blocking, for background mode). A worker is kept
-alive between requests (``shared_worker``) so the model stays loaded.
+timer (never blocks) or by ``wait()`` (blocking, for background mode); ``TimelineJob`` is the
+same for a timeline request (several prompts in sequence). A worker is kept alive between
+requests (``shared_worker``) so the model stays loaded.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["WorkerError", "GenerationCancelled", "WorkerClient", "GenerationJob", "shared_worker", "close_workers"]
+__all__ = ["WorkerError", "GenerationCancelled", "WorkerClient", "GenerationJob", "TimelineJob", "shared_worker",
+           "close_workers"]  # fmt: skip
 
 _EOF = object()
 TERMINAL = ("done", "failed", "cancelled")
@@ -158,10 +160,15 @@ class GenerationJob:
     def __init__(self, client: WorkerClient, *, prompt: str, length: int, samples: int = 1, scale: float | None = None,
                  steps: int | None = None, seed: int | None = None, model: str | None = None, device: str = "cpu",
                  cancel_grace: float = 5.0) -> None:  # fmt: skip
+        self._start(client, {"cmd": "generate", "model": model, "prompt": prompt, "length": length,
+                             "samples": samples, "scale": scale, "steps": steps, "seed": seed, "device": device},
+                    steps or 0, cancel_grace)  # fmt: skip
+
+    def _start(self, client: WorkerClient, request: dict[str, Any], total: int, cancel_grace: float) -> None:
         self.client = client
         self.id = uuid.uuid4().hex[:12]
         self.state = "starting" if client.ready is None else "loading"
-        self.step, self.total = 0, steps or 0
+        self.step, self.total = 0, total
         self.joints: np.ndarray | None = None
         self.seed: int | None = None
         self.error: str | None = None
@@ -170,8 +177,7 @@ class GenerationJob:
         self._kill_at = 0.0
         self.started = time.monotonic()
         try:
-            client.send({"id": self.id, "cmd": "generate", "model": model, "prompt": prompt, "length": length,
-                         "samples": samples, "scale": scale, "steps": steps, "seed": seed, "device": device})
+            client.send({"id": self.id, **request})
         except WorkerError as err:
             self._end("failed", str(err))
 
@@ -251,13 +257,17 @@ class GenerationJob:
                 self._end("cancelled")
                 return
             with np.load(path, allow_pickle=False) as data:
-                self.joints = np.array(data["joints"])
+                self._read(data)
             self.seed = event.get("seed")
             self._end("done")
         except (OSError, KeyError, ValueError) as err:
             self._end("failed", f"result {path}: {err}")
         finally:
             path.unlink(missing_ok=True)
+
+    def _read(self, data: Any) -> None:
+        """Take what this job needs from the result's arrays (``KeyError`` for a missing one)."""
+        self.joints = np.array(data["joints"])
 
     def wait(self, callback: Callable[[int, int], object] | None = None, timeout: float | None = None) -> np.ndarray:
         """Block until the end; ``callback(step, total)`` on progress (False cancels). Returns the joints."""
@@ -277,3 +287,31 @@ class GenerationJob:
         if self.state == "failed":
             raise WorkerError(self.error)
         return self.joints
+
+
+class TimelineJob(GenerationJob):
+    """One timeline request (``segments`` = ``[(prompt, seconds), ...]``) on a worker; as ``GenerationJob``.
+
+    The result adds ``segment_starts``, ``segment_ends`` (frames, end exclusive), ``prompts`` and
+    ``seam_frames``. ``total`` is the steps of all windows once the first progress event says so.
+    """
+
+    def __init__(self, client: WorkerClient, *, segments: list[tuple[str, float]], samples: int = 1,
+                 scale: float | None = None, steps: int | None = None, seed: int | None = None,
+                 overlap: int | None = None, model: str | None = None, device: str = "cpu",
+                 cancel_grace: float = 5.0) -> None:  # fmt: skip
+        self.segment_starts: list[int] = []
+        self.segment_ends: list[int] = []
+        self.prompts: list[str] = []
+        self.seam_frames: list[int] = []
+        pairs = [[str(prompt), float(seconds)] for prompt, seconds in segments]
+        self._start(client, {"cmd": "timeline", "model": model, "segments": pairs, "samples": samples,
+                             "scale": scale, "steps": steps, "seed": seed, "overlap": overlap, "device": device},
+                    steps or 0, cancel_grace)  # fmt: skip
+
+    def _read(self, data: Any) -> None:
+        super()._read(data)
+        self.segment_starts = [int(f) for f in data["segment_starts"]]
+        self.segment_ends = [int(f) for f in data["segment_ends"]]
+        self.prompts = [str(p) for p in data["prompts"]]
+        self.seam_frames = [int(f) for f in data["seam_frames"]]

@@ -7,7 +7,9 @@ Requests, one JSON object per line on stdin::
     {"id": "a1", "cmd": "generate", "model": "/path/to/pipeline" | null, "prompt": "a person walks",
      "length": 120, "samples": 3, "scale": 2.5 | null, "steps": 100 | null, "seed": 0 | null,
      "device": "cpu" | "cuda"}
-    {"cmd": "cancel"}            every generate request received so far (or {"cmd": "cancel", "id": "a1"}: that one)
+    {"id": "t1", "cmd": "timeline", "model": ..., "segments": [["a person walks forward", 10], ["a person jumps", 5]],
+     "samples": 2, "scale": ..., "steps": ..., "seed": ..., "overlap": 4 | null, "device": ...}
+    {"cmd": "cancel"}            every request received so far (or {"cmd": "cancel", "id": "a1"}: that one)
     {"cmd": "shutdown"}          cancel what is pending, remove the results folder, exit 0 (end of stdin does the same)
 
 Replies, one JSON object per line on stdout (``id`` echoes the request's)::
@@ -15,14 +17,23 @@ Replies, one JSON object per line on stdout (``id`` echoes the request's)::
     {"event": "ready", "protocol": 1, "pid": ..., "mdd_version": ..., "torch": ..., "cuda": false}
     {"event": "progress", "id": "a1", "step": 3, "total": 100}
     {"event": "result", "id": "a1", "path": ".../result-0001.npz", "seed": 0, "samples": 3, "frames": 120}
+    {"event": "result", "id": "t1", "path": ..., "seed": 0, "samples": 2, "frames": 300, "segments": 2, "windows": 3}
     {"event": "error", "id": "a1", "message": "one line"}
     {"event": "cancelled", "id": "a1"}
 
 ``model: null`` is the embedded default model (``assets/default_model``); ``length`` is in
 frames; ``null`` scale/steps use the model's defaults; a ``null`` seed draws one (returned).
 A result is a ``.npz`` in this worker's temporary folder holding ``joints`` (S, T, 22, 3),
-``features`` (S, T, D), ``lengths`` (S,) and ``fps`` (a scalar). The reader of a result
-deletes it; the folder and anything left in it go when the worker exits.
+``features`` (S, T, D), ``lengths`` (S,) and ``fps`` (a scalar).
+
+A timeline (``mdd_core.timeline.generate_timeline``) takes ``segments`` as ``[prompt,
+seconds]`` pairs (each at least 2 s and a multiple of 0.2 s) and ``overlap`` tokens fixed at
+each window's start (``null``: the default, 4). Its progress counts the steps of all windows;
+its result adds ``segment_starts`` and ``segment_ends`` (S frames, end exclusive, int64),
+``prompts`` (unicode strings, one per segment) and ``seam_frames`` (the first new frame of
+every window after the first), and ``lengths`` is the whole timeline for every sample.
+
+The reader of a result deletes it; the folder and anything left in it go when the worker exits.
 
 Requests run one at a time in order; stdin is read on a thread, so a cancel takes effect at
 the next sampling step (or before the model loads). Pipelines are loaded once per (model
@@ -49,8 +60,10 @@ import numpy as np
 
 __all__ = ["PROTOCOL_VERSION", "Worker", "main"]
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: the timeline command
 GENERATE_FIELDS = {"id", "cmd", "model", "prompt", "length", "samples", "scale", "steps", "seed", "device"}
+TIMELINE_FIELDS = {"id", "cmd", "model", "segments", "samples", "scale", "steps", "seed", "overlap", "device"}
+QUEUED_COMMANDS = ("generate", "timeline")
 _SHUTDOWN = object()
 
 
@@ -63,13 +76,13 @@ def one_line(err: BaseException) -> str:
 
 
 class _Inbox:
-    """Reads request lines (on a thread), queues generate requests, records cancels as they arrive."""
+    """Reads request lines (on a thread), queues generate/timeline requests, records cancels as they arrive."""
 
     def __init__(self, emit: Callable[[dict[str, Any]], None]) -> None:
         self.queue: queue.Queue = queue.Queue()
         self._emit = emit
         self._lock = threading.Lock()
-        self._received = 0  # generate requests seen so far
+        self._received = 0  # generate/timeline requests seen so far
         self._cancelled_upto = 0  # requests numbered <= this are cancelled
         self._cancelled_ids: set[str] = set()
 
@@ -98,7 +111,7 @@ class _Inbox:
             self._emit({"event": "error", "id": None, "message": f"request must be a JSON object, got {msg!r}"[:300]})
             return
         cmd = msg.get("cmd")
-        if cmd == "generate":
+        if cmd in QUEUED_COMMANDS:
             with self._lock:
                 self._received += 1
                 number = self._received
@@ -113,8 +126,8 @@ class _Inbox:
             self._cancel_all()
             self.queue.put(_SHUTDOWN)
         else:
-            self._emit({"event": "error", "id": msg.get("id"),
-                        "message": f"cmd {cmd!r}: expected 'generate', 'cancel' or 'shutdown'"})  # fmt: skip
+            expected = "'generate', 'timeline', 'cancel' or 'shutdown'"
+            self._emit({"event": "error", "id": msg.get("id"), "message": f"cmd {cmd!r}: expected {expected}"})
 
 
 class _Cancelled(Exception):
@@ -152,8 +165,9 @@ class Worker:
                 return
             number, msg = item
             request_id = msg.get("id")
+            run = self._timeline if msg.get("cmd") == "timeline" else self._generate
             try:
-                self._generate(msg, lambda n=number, i=request_id: inbox.cancelled(n, i))
+                run(msg, lambda n=number, i=request_id: inbox.cancelled(n, i))
             except _Cancelled:
                 self.emit({"event": "cancelled", "id": request_id})
             except Exception as err:  # one line to the client, the traceback to stderr
@@ -163,14 +177,14 @@ class Worker:
 
     # -- one request --------------------------------------------------------------------
 
-    def _generate(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
-        from mdd_core.pipeline import GenerationCancelled
-
-        unknown = sorted(set(msg) - GENERATE_FIELDS)
+    def _prepare(self, msg: dict[str, Any], fields: set[str], required: tuple[str, ...], what: str,
+                 is_cancelled: Callable[[], bool]) -> tuple[Any, Callable[[int, int], bool]]:  # fmt: skip
+        """Check the request's fields, load its pipeline; returns it and the progress callback."""
+        unknown = sorted(set(msg) - fields)
         if unknown:
-            raise ValueError(f"generate: unknown fields {unknown}; expected {sorted(GENERATE_FIELDS)}")
-        if "prompt" not in msg or "length" not in msg:
-            raise ValueError("generate: 'prompt' and 'length' (frames) are required")
+            raise ValueError(f"{msg.get('cmd')}: unknown fields {unknown}; expected {sorted(fields)}")
+        if any(key not in msg for key in required):
+            raise ValueError(f"{msg.get('cmd')}: {what} required")
         if is_cancelled():
             raise _Cancelled
         pipe = self._pipeline(msg.get("model"), msg.get("device") or "cpu")
@@ -184,14 +198,46 @@ class Worker:
             self.emit({"event": "progress", "id": request_id, "step": step, "total": total})
             return True
 
+        return pipe, progress
+
+    def _generate(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
+        from mdd_core.pipeline import GenerationCancelled
+
+        pipe, progress = self._prepare(msg, GENERATE_FIELDS, ("prompt", "length"),
+                                       "'prompt' and 'length' (frames) are", is_cancelled)  # fmt: skip
         try:
             out = pipe(msg["prompt"], msg["length"], samples=msg.get("samples", 1), scale=msg.get("scale"),
                        steps=msg.get("steps"), seed=msg.get("seed"), callback=progress)  # fmt: skip
         except GenerationCancelled:
             raise _Cancelled from None
-        path = self._save(out)
-        self.emit({"event": "result", "id": request_id, "path": str(path), "seed": out.seed,
+        path = self._save(joints=out.joints, features=out.features, lengths=out.lengths, fps=np.float32(out.fps))
+        self.emit({"event": "result", "id": msg.get("id"), "path": str(path), "seed": out.seed,
                    "samples": len(out), "frames": int(out.lengths.max())})  # fmt: skip
+
+    def _timeline(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
+        from mdd_core.pipeline import GenerationCancelled
+        from mdd_core.timeline import DEFAULT_OVERLAP_TOKENS, generate_timeline
+
+        segments = msg.get("segments")
+        if "segments" in msg and not isinstance(segments, list):
+            raise ValueError(f"timeline: segments must be a list of [prompt, seconds], got {segments!r}"[:300])
+        pipe, progress = self._prepare(msg, TIMELINE_FIELDS, ("segments",),
+                                       "'segments' ([[prompt, seconds], ...]) is", is_cancelled)  # fmt: skip
+        overlap = msg.get("overlap")
+        try:
+            out = generate_timeline(pipe, segments, samples=msg.get("samples", 1), scale=msg.get("scale"),
+                                    steps=msg.get("steps"), seed=msg.get("seed"), callback=progress,
+                                    overlap_tokens=DEFAULT_OVERLAP_TOKENS if overlap is None else overlap)  # fmt: skip
+        except GenerationCancelled:
+            raise _Cancelled from None
+        n = len(out)
+        path = self._save(joints=out.joints, features=out.features, lengths=np.full(n, out.total_frames, np.int64),
+                          fps=np.float32(out.fps), segment_starts=np.array(out.segment_starts, np.int64),
+                          segment_ends=np.array([s.end_frame for s in out.segments], np.int64),
+                          prompts=np.array([s.prompt for s in out.segments], dtype=np.str_),
+                          seam_frames=np.array(out.seam_frames, np.int64))  # fmt: skip
+        self.emit({"event": "result", "id": msg.get("id"), "path": str(path), "seed": out.seed, "samples": n,
+                   "frames": out.total_frames, "segments": len(out.segments), "windows": len(out.windows)})  # fmt: skip
 
     def _pipeline(self, model: Any, device: Any) -> Any:
         import torch
@@ -222,14 +268,14 @@ class Worker:
             self._pipelines[key] = pipe
         return self._pipelines[key]
 
-    def _save(self, out: Any) -> Path:
+    def _save(self, **arrays: np.ndarray) -> Path:
+        """The arrays as ``result-NNNN.npz`` in the results folder (written to a temporary name, then renamed)."""
         self._results += 1
         path = self.results_dir / f"result-{self._results:04d}.npz"
         fd, tmp = tempfile.mkstemp(prefix=".result-", suffix=".npz", dir=self.results_dir)
         try:
             with os.fdopen(fd, "wb") as f:
-                np.savez(f, joints=out.joints, features=out.features, lengths=out.lengths,
-                         fps=np.float32(out.fps))  # fmt: skip
+                np.savez(f, **arrays)
             os.replace(tmp, path)
         finally:
             if os.path.exists(tmp):

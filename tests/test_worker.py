@@ -107,8 +107,8 @@ def test_errors_are_one_line_and_the_worker_keeps_serving(worker, tiny_model):
     worker.p.stdin.write(b"not json\n")
     worker.send({"cmd": "fly"})
     assert worker.read()["message"].startswith("request is not a JSON line")
-    assert worker.read() == {"event": "error", "id": None,
-                             "message": "cmd 'fly': expected 'generate', 'cancel' or 'shutdown'"}  # fmt: skip
+    expected = "cmd 'fly': expected 'generate', 'timeline', 'cancel' or 'shutdown'"
+    assert worker.read() == {"event": "error", "id": None, "message": expected}
     worker.send(_generate("ok", tiny_model, samples=1, seed=None))
     last = worker.until_done("ok")[-1]
     assert last["event"] == "result" and isinstance(last["seed"], int)
@@ -124,10 +124,72 @@ def test_cancel_stops_the_request_and_the_worker_stays_usable(worker, tiny_model
     assert worker.until_done("c3")[-1]["event"] == "result"  # only c2 was cancelled
 
 
+SEGMENTS = [["a person walks forward", 2.4], ["a person jumps", 2]]  # 12 + 10 tokens: one window each
+
+
+def _timeline(request_id: str, model: Path, **kw) -> dict:
+    return {"id": request_id, "cmd": "timeline", "model": str(model), "segments": SEGMENTS, "samples": 2,
+            "scale": 1.5, "steps": 2, "seed": 3, "overlap": 2, "device": "cpu", **kw}  # fmt: skip
+
+
+def test_timeline_round_trip_matches_generate_timeline(worker, tiny_model):
+    from mdd_core.timeline import generate_timeline
+
+    worker.send(_timeline("t1", tiny_model))
+    events = worker.until_done("t1")
+    progress = [(e["step"], e["total"]) for e in events if e["event"] == "progress"]
+    assert progress == [(1, 4), (2, 4), (3, 4), (4, 4)]  # two windows of two steps, counted together
+    result = events[-1]
+    assert result == {"event": "result", "id": "t1", "path": result["path"], "seed": 3, "samples": 2, "frames": 88,
+                      "segments": 2, "windows": 2}  # fmt: skip
+    path = Path(result["path"])
+    with np.load(path, allow_pickle=False) as data:
+        assert sorted(data.files) == ["features", "fps", "joints", "lengths", "prompts", "seam_frames",
+                                      "segment_ends", "segment_starts"]  # fmt: skip
+        got = {k: data[k] for k in data.files}
+    path.unlink()
+    assert got["joints"].shape == (2, 88, 22, 3) and got["features"].shape == (2, 88, 263)
+    assert got["lengths"].tolist() == [88, 88] and float(got["fps"]) == 20.0
+    assert got["segment_starts"].tolist() == [0, 48] and got["segment_ends"].tolist() == [48, 88]
+    assert got["prompts"].tolist() == ["a person walks forward", "a person jumps"]
+    assert got["seam_frames"].tolist() == [48]
+    pipe = MDDPipeline.from_pretrained(tiny_model)
+    pipe.set_progress_bar_config(disable=True)
+    ref = generate_timeline(pipe, SEGMENTS, samples=2, scale=1.5, steps=2, seed=3, overlap_tokens=2)
+    np.testing.assert_allclose(got["joints"], ref.joints, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got["features"], ref.features, rtol=0, atol=1e-5)
+    worker.send(_timeline("t2", tiny_model, overlap=None, seed=None, samples=1))  # the defaults
+    last = worker.until_done("t2")[-1]
+    assert last["event"] == "result" and isinstance(last["seed"], int) and last["frames"] == 88
+    Path(last["path"]).unlink()
+
+
+def test_timeline_errors_name_the_segment_and_cancel_stops_it(worker, tiny_model):
+    worker.send(_timeline("short", tiny_model, segments=[["a person walks", 2.4], ["a person jumps", 1]]))
+    [ev] = worker.until_done("short")
+    assert ev["event"] == "error" and ev["message"].startswith("segment 2 ('a person jumps', 1 s): shorter than")
+    worker.send(_timeline("odd", tiny_model, segments=[["a person walks", 2.3]]))
+    assert "not a whole number of 4-frame tokens" in worker.until_done("odd")[-1]["message"]
+    worker.send(_timeline("str", tiny_model, segments="a person walks:5"))
+    assert worker.until_done("str")[-1]["message"].startswith("timeline: segments must be a list")
+    worker.send(_timeline("none", tiny_model, segments=None))
+    assert worker.until_done("none")[-1]["message"].startswith("timeline: segments must be a list")
+    msg = _timeline("missing", tiny_model)
+    del msg["segments"]
+    worker.send(msg)
+    assert worker.until_done("missing")[-1]["message"] == "timeline: 'segments' ([[prompt, seconds], ...]) is required"
+    worker.send(_timeline("typo", tiny_model, prompt="a person walks"))
+    assert "timeline: unknown fields ['prompt']" in worker.until_done("typo")[-1]["message"]
+    worker.send(_timeline("ov", tiny_model, overlap=40))
+    assert "overlap_tokens must be 0..39" in worker.until_done("ov")[-1]["message"]
+    worker.send(_timeline("c1", tiny_model, steps=10), {"cmd": "cancel", "id": "c1"})
+    assert worker.until_done("c1")[-1] == {"event": "cancelled", "id": "c1"}
+
+
 def test_generate_round_trip_matches_the_pipeline_then_shutdown(worker, tiny_model):
     """Last in the module: it ends the shared worker."""
     proc = worker
-    assert proc.ready["event"] == "ready" and proc.ready["protocol"] == 1 and proc.ready["pid"] == proc.p.pid
+    assert proc.ready["event"] == "ready" and proc.ready["protocol"] == 2 and proc.ready["pid"] == proc.p.pid
     proc.send(_generate("r1", tiny_model))
     events = proc.until_done("r1")
     progress = [(e["step"], e["total"]) for e in events if e["event"] == "progress" and e["id"] == "r1"]

@@ -1,4 +1,4 @@
-"""The Generate path: no model yet (reported plainly), and the plumbing with a plugged-in generate_fn."""
+"""The Generate path: no model installed (reported plainly), and the plumbing with a plugged-in generate_fn."""
 
 from __future__ import annotations
 
@@ -25,9 +25,9 @@ def _counts():
     return len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.actions)
 
 
-def test_generate_operator_says_no_model_and_changes_nothing(registered):
+def test_generate_operator_without_a_model_says_so_and_changes_nothing(registered):
     before = _counts()
-    with pytest.raises(RuntimeError, match="No MDD model is available yet"):
+    with pytest.raises(RuntimeError, match="the default model is not installed"):
         bpy.ops.mdd.generate()
     assert _counts() == before
 

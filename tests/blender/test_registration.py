@@ -11,8 +11,9 @@ bpy = pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
 
 NAMES = (
-    "MDD_PG_bone_pair", "MDD_PG_settings", "MDD_AddonPreferences", "MDD_OT_generate", "MDD_OT_create_rig",
-    "MDD_OT_import_joints", "MDD_OT_export_motion", "MDD_OT_activate_sample", "MDD_OT_fill_bone_map", "MDD_PT_main",
+    "MDD_PG_bone_pair", "MDD_PG_settings", "MDD_AddonPreferences", "MDD_OT_generate", "MDD_OT_cancel_generate",
+    "MDD_OT_create_rig", "MDD_OT_import_joints", "MDD_OT_export_motion", "MDD_OT_activate_sample",
+    "MDD_OT_fill_bone_map", "MDD_PT_main",
 )  # fmt: skip
 
 
