@@ -14,7 +14,7 @@ Requests, one JSON object per line on stdin::
 
 Replies, one JSON object per line on stdout (``id`` echoes the request's)::
 
-    {"event": "ready", "protocol": 1, "pid": ..., "mdd_version": ..., "torch": ..., "cuda": false}
+    {"event": "ready", "protocol": 2, "pid": ..., "mdd_version": ..., "torch": ..., "cuda": false}
     {"event": "progress", "id": "a1", "step": 3, "total": 100}
     {"event": "result", "id": "a1", "path": ".../result-0001.npz", "seed": 0, "samples": 3, "frames": 120}
     {"event": "result", "id": "t1", "path": ..., "seed": 0, "samples": 2, "frames": 300, "segments": 2, "windows": 3}

@@ -80,10 +80,11 @@ def test_foot_lock_pins_ankles_in_contact(bpy_scene):
             leg = lengths[0, pm.PRIMARY_CHILD[hip]] + lengths[0, ankle]
             for a, b in rm._runs(contacts[:, side]):
                 seg = got[a : b + 1, ankle]
-                off = np.linalg.norm(seg - np.median(seg, 0), axis=-1)
+                stretched = np.abs(np.linalg.norm(seg - got[a : b + 1, hip], axis=-1) - leg) < 1e-5
+                held = seg[~stretched] if lock and (~stretched).any() else seg  # where the pin is reached
+                off = np.linalg.norm(seg - np.median(held, 0), axis=-1)
                 spreads[lock] = max(spreads[lock], off.max())
                 if lock:  # pinned, or the leg is fully stretched toward the pin
-                    stretched = np.abs(np.linalg.norm(seg - got[a : b + 1, hip], axis=-1) - leg) < 1e-5
                     assert np.all((off < 1e-4) | stretched)
     assert spreads[True] < 0.5 * spreads[False] and spreads[False] > 0.01
 
