@@ -96,3 +96,21 @@ def build_target_armature(names: dict[str, str], rest_y: np.ndarray, *, units: f
     for pb in obj.pose.bones:
         pb.rotation_mode = "XYZ"  # the keyer must switch mapped bones to quaternions
     return obj
+
+
+class Recorder:
+    """Stands in for ``modal.BlenderProgress`` (a no-op in background mode) and the operator's ``report``."""
+
+    def __init__(self) -> None:
+        self.updates: list[tuple[float, str]] = []
+        self.reports: list[tuple[str, str]] = []
+        self.ended = 0
+
+    def update(self, fraction: float, text: str) -> None:
+        self.updates.append((fraction, text))
+
+    def end(self) -> None:
+        self.ended += 1
+
+    def report(self, level: set[str], message: str) -> None:
+        self.reports.append((next(iter(level)), message))

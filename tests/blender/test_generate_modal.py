@@ -17,7 +17,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("one_thread_workers")]
 
-from addon_helpers import fixture_motion  # noqa: E402
+from addon_helpers import Recorder, fixture_motion  # noqa: E402
 
 from blender_addon import generate, modal  # noqa: E402
 from blender_addon.keying import key_motion  # noqa: E402
@@ -83,24 +83,6 @@ def snapshot(scene) -> dict:
         "modes": [pb.rotation_mode for pb in obj.pose.bones] if obj is not None and obj.pose else None,
         "scene": (scene.frame_start, scene.frame_end, scene.render.fps, scene.frame_current),
     }
-
-
-class Recorder:
-    """Stands in for ``modal.BlenderProgress`` (a no-op in background mode) and the operator's ``report``."""
-
-    def __init__(self) -> None:
-        self.updates: list[tuple[float, str]] = []
-        self.reports: list[tuple[str, str]] = []
-        self.ended = 0
-
-    def update(self, fraction: float, text: str) -> None:
-        self.updates.append((fraction, text))
-
-    def end(self) -> None:
-        self.ended += 1
-
-    def report(self, level: set[str], message: str) -> None:
-        self.reports.append((next(iter(level)), message))
 
 
 def _run(job, rec: Recorder, *, events=(), timeout: float = 60.0):

@@ -18,7 +18,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("one_thread_workers")]
 
-from addon_helpers import evaluated_joints, fixture_motion  # noqa: E402
+from addon_helpers import Recorder, evaluated_joints, fixture_motion  # noqa: E402
 
 from blender_addon import generate, modal, panel  # noqa: E402
 from blender_addon.keying import key_motion  # noqa: E402
@@ -94,24 +94,6 @@ def _user_scene(scene):
     scene.timeline_markers.new("a person jumps", frame=49).select = True  # same name and frame: not doubled
     scene.timeline_markers.new("F_01", frame=1)
     return obj
-
-
-class Recorder:
-    """Stands in for ``modal.BlenderProgress`` and the operator's ``report``."""
-
-    def __init__(self) -> None:
-        self.updates: list[tuple[float, str]] = []
-        self.reports: list[tuple[str, str]] = []
-        self.ended = 0
-
-    def update(self, fraction: float, text: str) -> None:
-        self.updates.append((fraction, text))
-
-    def end(self) -> None:
-        self.ended += 1
-
-    def report(self, level: set[str], message: str) -> None:
-        self.reports.append((next(iter(level)), message))
 
 
 def _run(job, rec: Recorder, *, events=(), timeout: float = 60.0):
