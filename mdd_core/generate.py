@@ -23,13 +23,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from mdd_core.config import atomic_write_text
+from mdd_core.config import atomic_path, atomic_write_text
 from mdd_core.errors import CheckpointError
 
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "assets" / "default_model"
@@ -140,14 +138,8 @@ def _frames(args: argparse.Namespace, pipe) -> int:
 
 
 def _save_npy(path: Path, array: np.ndarray) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npy", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, array)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.save(f, array)
 
 
 def write_outputs(out, folder: Path, formats: list[str], prompt: str) -> list[Path]:
@@ -281,15 +273,9 @@ def save_timeline_gif(path: Path, out, titles: list[str]) -> Path:
         for t, frame in enumerate(frames, start=1):
             yield banded(t, frame)
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".gif", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         banded(0, first).save(tmp, format="GIF", save_all=True, append_images=rest(),
                               duration=int(round(1000.0 / out.fps)), loop=0, optimize=False)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 

@@ -24,8 +24,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,6 +31,7 @@ import numpy as np
 import torch
 from safetensors import safe_open
 
+from mdd_core.config import atomic_path
 from mdd_core.data.humanml3d import DatasetInfo, HumanML3DFolder
 from mdd_core.errors import CheckpointError, DatasetError
 from mdd_core.training.checkpoint import load_tensors, read_json, save_tensors
@@ -199,15 +198,8 @@ class CaptionCache:
 
     def save(self, path: Path, key: str) -> None:
         meta = {"format": TEXT_CACHE_FORMAT, "key": key, "captions": json.dumps(self.captions)}
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
+        with atomic_path(path) as tmp:
             save_tensors(tmp, {"states": self.states, "offsets": self.offsets}, metadata=meta)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
 
     @classmethod
     def load(cls, path: Path, key: str) -> CaptionCache | None:

@@ -17,12 +17,9 @@ Output is deterministic: the same motions give the same bytes (GIF, PNG). MP4 ne
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
-import tempfile
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +27,7 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from mdd_core.config import atomic_path
 from mdd_core.skeleton import T2M, T2M_LEFT_JOINTS, T2M_RIGHT_JOINTS
 
 GRID_STEP_M = 0.5
@@ -302,20 +300,6 @@ def render_frames(
         yield frame
 
 
-@contextmanager
-def _atomic_path(path: Path) -> Iterator[Path]:
-    """A temporary file next to ``path`` (same suffix), renamed onto ``path`` on success."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def ffmpeg_executable() -> str | None:
     """The ffmpeg of the ``imageio-ffmpeg`` package, else one on ``PATH``, else None."""
     try:
@@ -383,7 +367,7 @@ def save_preview(
     if suffix not in (".gif", ".mp4"):
         raise ValueError(f"{path}: unsupported preview format {path.suffix!r}; use .gif or .mp4")
     fps = _check_fps(fps)
-    with _atomic_path(path) as tmp:
+    with atomic_path(path) as tmp:
         if suffix == ".gif":
             frames = list(render_frames(motions, captions, fps=fps, size=size, view=view, mode="P"))
             frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
@@ -470,7 +454,7 @@ def save_filmstrip(
         top += row_h
     if k > 1:
         image = image.resize((total_w, sum(row_heights)), Image.Resampling.LANCZOS)
-    with _atomic_path(path) as tmp:
+    with atomic_path(path) as tmp:
         image.save(tmp, format="PNG")
     return path
 

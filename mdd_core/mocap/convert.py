@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from mdd_core.config import atomic_path
 from mdd_core.errors import MotionFormatError
 from mdd_core.mocap.asf_amc import ASFSkeleton, amc_world_positions, read_amc, read_asf
 from mdd_core.mocap.bvh import BVHData, bvh_world_positions, read_bvh
@@ -425,12 +424,5 @@ def _one_line(path: Path, exc: Exception) -> str:
 
 
 def _save_npy(target: Path, array: np.ndarray) -> None:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.save(fh, array)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(target) as tmp, open(tmp, "wb") as fh:
+        np.save(fh, array)

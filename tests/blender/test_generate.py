@@ -25,7 +25,10 @@ def _counts():
     return len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.actions)
 
 
-def test_generate_operator_without_a_model_says_so_and_changes_nothing(registered):
+def test_generate_operator_without_a_model_says_so_and_changes_nothing(registered, monkeypatch, tmp_path):
+    import mdd_core.generate
+
+    monkeypatch.setattr(mdd_core.generate, "DEFAULT_MODEL", tmp_path / "no_default_model")
     before = _counts()
     with pytest.raises(RuntimeError, match="the default model is not installed"):
         bpy.ops.mdd.generate()

@@ -49,12 +49,19 @@ def test_every_clip_has_a_mirror_with_swapped_captions(cmu_corpus) -> None:
         for cap, mcap in zip(ds.load_captions(clip), ds.load_captions(f"M{clip}"), strict=True):
             if " left" in cap.text:
                 assert " right" in mcap.text
-    clip = originals[0]
     # Mirroring negates x of the canonical root path. Not exactly: HumanML3D's IK facing vector
     # mixes hips and shoulders with opposite signs (REFERENCE A.6), which is not mirror-symmetric.
-    a, b = ds.load_joints(clip), ds.load_joints(f"M{clip}")
-    np.testing.assert_allclose(a[:, 0, 0], -b[:, 0, 0], atol=0.03)
-    np.testing.assert_allclose(a[:, 0, 1:], b[:, 0, 1:], atol=0.03)
+    worst = []
+    for clip in sorted(originals):
+        a, b = ds.load_joints(clip), ds.load_joints(f"M{clip}")
+        # same pelvis height up to the target skeleton's left/right bone-length differences
+        np.testing.assert_allclose(a[:, 0, 1], b[:, 0, 1], atol=0.02)
+        worst.append(np.abs(a[:, 0, [0, 2]] * [-1, 1] - b[:, 0, [0, 2]]).max())
+    assert np.median(worst) < 0.05, worst  # long turning paths drift further apart (IK asymmetry accumulates)
+    # and the mirror turns the other way: the summed root yaw rate (feature 0) flips its sign
+    turns = [(ds.load_motion(c)[:, 0].sum(), ds.load_motion(f"M{c}")[:, 0].sum()) for c in sorted(originals)]
+    turning = [(t, m) for t, m in turns if abs(t) > 0.3]
+    assert turning and all(t * m < 0 and abs(t + m) < 0.2 * abs(t) for t, m in turning), turning
 
 
 def test_humanml3d_captions_land_on_their_clip(cmu_corpus) -> None:
