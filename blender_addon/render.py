@@ -595,7 +595,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _stop_on_sigterm() -> None:
+def _stop_on_sigterm() -> object:
     """SIGTERM unwinds like Ctrl-C, so the clip being written is cleaned up."""
     import signal
     import threading
@@ -604,12 +604,27 @@ def _stop_on_sigterm() -> None:
         raise KeyboardInterrupt
 
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, handler)
+        return signal.signal(signal.SIGTERM, handler)
+    return None
+
+
+def _restore_sigterm(previous: object) -> None:
+    import signal
+
+    if previous is not None:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    _stop_on_sigterm()
+    previous = _stop_on_sigterm()
+    try:
+        return _main(args)
+    finally:  # a caller's own SIGTERM handling (e.g. a test runner or a training loop) comes back
+        _restore_sigterm(previous)
+
+
+def _main(args: argparse.Namespace) -> int:
     try:
         settings = RenderSettings(frames=args.frames, size=args.size)
         source = Path(args.source)
