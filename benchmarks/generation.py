@@ -12,6 +12,11 @@ Cases (random weights: compute does not depend on training), median of ``--repea
 * ``default pipeline, N steps``: the whole call (text encoder, sampling, VQ decoding, joints) for
   4 samples x 196 frames with guidance, N = 100 and 20. Targets: <= 1.5 s and <= 0.3 s on 2 cores.
 
+``--matrix`` adds the latency grid of issue 9: 1, 4 and 16 samples of 196 frames at 100, 50, 20
+and 10 steps for the configurations in ``--configs`` (default, paper), each as a ratio to the
+100-step run of the same configuration and sample count measured in the same process; and the
+FLOPs of one guided forward counted by ``torch.utils.flop_counter`` next to the analytic count.
+
 Each line prints the time, the ratio to the paper forward measured here, GFLOP, utilisation of the
 measured matmul rate, and the process's peak memory so far. Other processes on the machine slow
 everything down (PERF.md); the ratios are what compare across runs.
@@ -82,13 +87,49 @@ def guided_forward(denoiser: Denoiser, samples: int, tokens: int, text: int, dev
     return lambda: denoiser(x, t, cond)
 
 
-def default_pipeline(device: torch.device) -> MDDPipeline:
+def default_pipeline(device: torch.device, config: str = "default") -> MDDPipeline:
+    """A pipeline with random weights: the default sizes, or the paper's denoiser and VQ-VAE (with the
+    default MiniLM text side projected to the paper's 512-d condition)."""
     torch.manual_seed(0)
-    text = HSATextEncoder(HSAConfig.default())
-    den = DenoiserConfig.default()
-    pipe = MDDPipeline(VQVAE(VQVAEConfig.default()), text, Denoiser(den), MaskReplaceSchedule(num_codes=den.num_codes))
+    if config == "paper":
+        text = HSATextEncoder(HSAConfig(output_dim=DenoiserConfig.paper().condition_dim))
+        den, vq = DenoiserConfig.paper(), VQVAEConfig.paper()
+    else:
+        text, den, vq = HSATextEncoder(HSAConfig.default()), DenoiserConfig.default(), VQVAEConfig.default()
+    pipe = MDDPipeline(VQVAE(vq), text, Denoiser(den), MaskReplaceSchedule(num_codes=den.num_codes))
     pipe.set_progress_bar_config(disable=True)
     return pipe.to(device)
+
+
+def counted_flops(denoiser: Denoiser, samples: int, tokens: int, text: int, device: torch.device) -> float:
+    """FLOPs of one guided forward as torch's flop counter sees them (matmuls and attention)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    fn = guided_forward(denoiser, samples, tokens, text, device)
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return float(counter.get_total_flops())
+
+
+def latency_matrix(configs: list[str], device: torch.device, repeats: int, sample_counts=(1, 4, 16)) -> None:
+    prompt = "a person walks forward and waves with the right hand"
+    for config in configs:
+        pipe = default_pipeline(device, config)
+        n_text = len(pipe.text_encoder.tokenize([prompt])["input_ids"][0])
+        c = pipe.denoiser.config
+        analytic = forward_flops(c, 8, 49, n_text)
+        counted = counted_flops(pipe.denoiser, 4, 49, n_text, device)
+        print(f"\n{config}: {c.num_layers} x {c.width}; one guided forward for 4 samples: {analytic / 1e9:.2f} GFLOP "
+              f"analytic, {counted / 1e9:.2f} GFLOP counted by torch")
+        print(f"{'samples':>7s} {'steps':>5s} {'seconds':>9s} {'x 100 steps':>11s}  peak memory")
+        for samples in sample_counts:
+            base = None
+            for steps in (100, 50, 20, 10):
+                def call(samples=samples, steps=steps, pipe=pipe):
+                    return pipe(prompt, length=196, samples=samples, scale=2.5, steps=steps, seed=0)
+                seconds = timed(call, repeats, device)
+                base = base or seconds
+                print(f"{samples:7d} {steps:5d} {seconds:9.3f} {seconds / base:11.2f}  {peak_memory_mb(device)}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--device", default="cpu")
     p.add_argument("--skip-paper", action="store_true", help="leave out the 197 M-parameter paper forward")
+    p.add_argument("--matrix", action="store_true", help="also the 1/4/16 samples x 100/50/20/10 steps grid")
+    p.add_argument("--configs", default="default", help="configurations of the grid: default, paper (comma list)")
+    p.add_argument("--samples", default="1,4,16", help="sample counts of the grid (default: 1,4,16)")
     args = p.parse_args(argv)
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
@@ -145,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{label:58s} {seconds:9.4f} {ratio} {flops / 1e9:8.2f} {util:6.0%}  {peak_memory_mb(device)}")
     print(f"matmul rate measured: {peak / 1e9:.0f} GFLOP/s; targets (PERF.md, 2 cores): 100 steps <= 1.5 s, "
           "20 steps <= 0.3 s")
+    if args.matrix:
+        with torch.inference_mode():
+            latency_matrix([c.strip() for c in args.configs.split(",") if c.strip()], device, max(1, args.repeats),
+                           tuple(int(n) for n in args.samples.split(",")))
     return 0
 
 
