@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import tempfile
 import traceback
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import numpy as np
 from bpy.props import EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from . import export, modal, posemath
+from . import export, modal, posemath, render
 from .generate import (
     GenerateRequest,
     GenerationCancelled,
@@ -25,11 +26,12 @@ from .generate import (
 from .keying import activate_sample, key_motion
 from .properties import addon_name, bone_mapping, length_frames, timeline_segments
 from .retarget import guess_mapping, retarget_motion
-from .rig import build_rig, is_smpl_rig
+from .rig import build_rig, is_smpl_rig, remove_rig
 
 __all__ = ["MDD_OT_generate", "MDD_OT_cancel_generate", "key_generated", "settings_request", "MDD_OT_create_rig",
            "MDD_OT_import_joints", "MDD_OT_export_motion", "MDD_OT_activate_sample", "MDD_OT_fill_bone_map",
-           "MDD_OT_segment_add", "MDD_OT_segment_remove", "MDD_OT_segment_move", "classes"]  # fmt: skip
+           "MDD_OT_segment_add", "MDD_OT_segment_remove", "MDD_OT_segment_move", "MDD_OT_render_preview",
+           "render_preview", "PREVIEW_IMAGE", "classes"]  # fmt: skip
 
 _EXPECTED = (ValueError, OSError, RuntimeError, ModelUnavailableError)
 
@@ -171,7 +173,7 @@ class MDD_OT_create_rig(bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         try:
-            obj = build_rig(context.scene, report=self.report)
+            obj = build_rig(context.scene, report=self.report, proxy_mesh=context.scene.mdd.proxy_mesh)
         except _EXPECTED as err:
             return _fail(self, err)
         context.scene.mdd.target = obj
@@ -201,9 +203,7 @@ class MDD_OT_import_joints(bpy.types.Operator, ImportHelper):
                             report=self.report)  # fmt: skip
         except _EXPECTED as err:
             if created is not None:
-                arm = created.data
-                bpy.data.objects.remove(created)
-                bpy.data.armatures.remove(arm)
+                remove_rig(created)
             return _fail(self, err)
         s.target = target
         return {"FINISHED"}
@@ -347,6 +347,107 @@ class MDD_OT_segment_move(bpy.types.Operator):
         return {"FINISHED"}
 
 
+PREVIEW_IMAGE = "MDD Preview"
+PREVIEW_FRAMES, PREVIEW_SIZE = 4, 128  # a 2 x 2 grid: square, as the panel's icon box is
+
+
+def _shown_frames(obj: bpy.types.Object, scene: bpy.types.Scene) -> tuple[int, int]:
+    """The frames of the rig's active action (the shown sample), else the scene's range."""
+    act = obj.animation_data.action if obj.animation_data is not None else None
+    if act is not None:
+        start, end = act.frame_range
+        return int(round(start)), int(round(end))
+    return scene.frame_start, scene.frame_end
+
+
+def rig_joints(obj: bpy.types.Object, scene: bpy.types.Scene, frames: np.ndarray) -> np.ndarray:
+    """World joint positions (len(frames), 22, 3), Y up, of an SMPL-22 rig's evaluated pose; the frame is restored."""
+    current = scene.frame_current
+    out = np.zeros((len(frames), posemath.NUM_JOINTS, 3))
+    try:
+        for t, f in enumerate(frames):
+            scene.frame_set(int(f))
+            ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            mw = np.array(ev.matrix_world)
+            heads = np.array([ev.pose.bones[n].head for n in posemath.JOINT_NAMES])
+            out[t] = heads @ mw[:3, :3].T + mw[:3, 3]
+    finally:
+        scene.frame_set(current)
+    return posemath.from_blender(out)
+
+
+def _read_png(path: Path) -> np.ndarray:
+    """(h, w, 4) float32 pixels of a PNG, bottom row first (as ``Image.pixels``); the loaded image is removed."""
+    img = bpy.data.images.load(str(path), check_existing=False)
+    try:
+        w, h = img.size
+        px = np.zeros(w * h * 4, dtype=np.float32)
+        img.pixels.foreach_get(px)
+    finally:
+        bpy.data.images.remove(img)
+    return px.reshape(h, w, 4)
+
+
+def render_preview(obj: bpy.types.Object, scene: bpy.types.Scene, *, frames: int = PREVIEW_FRAMES,
+                   size: int = PREVIEW_SIZE) -> bpy.types.Image:  # fmt: skip
+    """Render the rig's shown sample at ``frames`` (4) frames into the image ``PREVIEW_IMAGE``: a 2 x 2 grid.
+
+    Workbench's body of capsules (``render.FrameRenderer``) placed from the rig's evaluated joints.
+    Raises before touching the scene when the rig is not SMPL-22 or Workbench cannot run here.
+    """
+    if not is_smpl_rig(obj):
+        raise ValueError(f"object {getattr(obj, 'name', obj)!r}: the preview needs an SMPL-22 rig (Create SMPL-22 Rig)")
+    render.check_egl()
+    cols = int(np.ceil(np.sqrt(frames)))
+    rows = int(np.ceil(frames / cols))
+    start, end = _shown_frames(obj, scene)
+    picks = start + render.sample_frames(end - start + 1, frames)
+    joints = rig_joints(obj, scene, picks)
+    grid = np.zeros((rows * size, cols * size, 4), dtype=np.float32)
+    grid[..., :3], grid[..., 3] = render.BACKGROUND, 1.0
+    had_result = any(i.type == "RENDER_RESULT" for i in bpy.data.images)
+    with tempfile.TemporaryDirectory(prefix="mdd_preview_") as tmp:
+        paths = render.render_joints(joints, Path(tmp) / "frames", render.RenderSettings(frames=frames, size=size))
+        for k, path in enumerate(paths):
+            r, c = divmod(k, cols)
+            y0 = (rows - 1 - r) * size  # pixels run bottom-up: the first frame goes top left
+            grid[y0:y0 + size, c * size:(c + 1) * size] = _read_png(path)
+    if not had_result:  # the renders made Blender's "Render Result" image; the user had none
+        for i in [i for i in bpy.data.images if i.type == "RENDER_RESULT"]:
+            bpy.data.images.remove(i)
+    img = bpy.data.images.get(PREVIEW_IMAGE)
+    if img is not None and tuple(img.size) != (cols * size, rows * size):
+        bpy.data.images.remove(img)
+        img = None
+    if img is None:
+        img = bpy.data.images.new(PREVIEW_IMAGE, cols * size, rows * size, alpha=False)
+    img.pixels.foreach_set(grid.ravel())
+    img.update()
+    # The panel's icon is drawn from the preview, which Blender would otherwise make later (and never
+    # in background mode); writing its pixels makes it this grid at once.
+    preview = img.preview_ensure()
+    preview.image_size = (cols * size, rows * size)
+    preview.image_pixels_float.foreach_set(grid.ravel())
+    return img
+
+
+class MDD_OT_render_preview(bpy.types.Operator):
+    """Render the shown sample at four frames (Workbench) into the panel's preview"""
+
+    bl_idname = "mdd.render_preview"
+    bl_label = "Render Preview"
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        obj = context.scene.mdd.target or context.active_object
+        try:
+            img = render_preview(obj, context.scene)
+        except _EXPECTED as err:
+            self.report({"ERROR"}, str(err))  # one line: a missing libEGL is not a bug to trace
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Preview of {obj.name}: {img.size[0]} x {img.size[1]} px in image {img.name!r}")
+        return {"FINISHED"}
+
+
 classes = (MDD_OT_generate, MDD_OT_cancel_generate, MDD_OT_create_rig, MDD_OT_import_joints, MDD_OT_export_motion,
            MDD_OT_activate_sample, MDD_OT_fill_bone_map, MDD_OT_segment_add, MDD_OT_segment_remove,
-           MDD_OT_segment_move)  # fmt: skip
+           MDD_OT_segment_move, MDD_OT_render_preview)  # fmt: skip

@@ -6,6 +6,7 @@ import bpy
 
 from . import modal
 from .keying import FPS
+from .operators import PREVIEW_IMAGE
 from .properties import timeline_segments
 
 __all__ = ["MDD_UL_segments", "MDD_PT_main", "classes"]
@@ -34,6 +35,17 @@ def _draw_timeline(layout: bpy.types.UILayout, s: bpy.types.PropertyGroup) -> No
     frames = sum(f for _, f in timeline_segments(s))
     layout.label(text=f"{len(s.segments)} segment(s), {frames / FPS:g} s ({frames} frames)", icon="TIME")
     layout.prop(s, "overlap")
+
+
+def _draw_preview(layout: bpy.types.UILayout) -> None:
+    layout.separator()
+    layout.operator("mdd.render_preview", icon="RENDER_STILL")
+    img = bpy.data.images.get(PREVIEW_IMAGE)
+    if img is not None:
+        if img.preview is not None:  # made by the operator: draw() may not write to ID data
+            layout.template_icon(icon_value=img.preview.icon_id, scale=8.0)
+        else:
+            layout.label(text=f"{img.size[0]} x {img.size[1]} px in the image {img.name!r}", icon="IMAGE_DATA")
 
 
 class MDD_PT_main(bpy.types.Panel):
@@ -83,9 +95,12 @@ class MDD_PT_main(bpy.types.Panel):
             row.operator("mdd.cancel_generate", text="", icon="CANCEL")
         layout.separator()
         col = layout.column(align=True)
-        col.operator("mdd.create_rig", icon="ARMATURE_DATA")
+        row = col.row(align=True)
+        row.operator("mdd.create_rig", icon="ARMATURE_DATA")
+        row.prop(s, "proxy_mesh", text="", icon="MESH_DATA")
         col.operator("mdd.import_joints", icon="IMPORT")
         col.operator("mdd.export_motion", icon="EXPORT")
+        _draw_preview(layout)
 
 
 classes = (MDD_UL_segments, MDD_PT_main)

@@ -94,6 +94,8 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
         description="Armature to animate; leave empty to create an SMPL-22 rig",
     )  # fmt: skip
     in_place: BoolProperty(name="In place", description="Remove the horizontal root motion", default=False)
+    proxy_mesh: BoolProperty(name="Proxy mesh", description="Give a created SMPL-22 rig a skinned body mesh",
+                             default=False)  # fmt: skip
     preset: EnumProperty(
         name="Bone names", description="Which names to look for when filling the bone map",
         items=(("AUTO", "Auto", "The preset matching most bones"), ("MIXAMO", "Mixamo", "mixamorig:Hips, ..."),

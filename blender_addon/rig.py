@@ -18,9 +18,12 @@ import numpy as np
 
 from . import posemath as pm
 
-__all__ = ["template_rest_joints", "build_rig", "rest_pose_of", "is_smpl_rig", "RIG_TAG"]
+__all__ = ["template_rest_joints", "build_rig", "remove_rig", "proxy_meshes", "rest_pose_of", "is_smpl_rig",
+           "RIG_TAG", "PROXY_TAG"]  # fmt: skip
 
 RIG_TAG = "mdd_smpl22"  # ID property on rigs this add-on builds
+PROXY_TAG = "mdd_proxy"  # ID property on the proxy body mesh of such a rig
+_PROXY_SIDES = 8  # vertices around each bone's cylinder
 
 
 def template_file() -> Path:
@@ -56,12 +59,15 @@ def build_rig(
     name: str = "SMPL22",
     collection: bpy.types.Collection | None = None,
     report: Callable[..., object] | None = None,
+    proxy_mesh: bool = False,
 ) -> bpy.types.Object:
     """A new armature object with SMPL-22 bones at ``rest_joints`` ((22, 3), Y up, metres).
 
     ``rest_joints=None`` uses the skeleton template (``template_rest_joints``). The object is
     linked to ``collection`` (default: the scene's master collection). The active object
     and mode are restored afterwards; on an error nothing new is left in ``bpy.data``.
+    ``proxy_mesh=True`` adds a skinned body (:func:`proxy_meshes`) so the rig shows in renders;
+    remove the rig with :func:`remove_rig`, which takes the mesh with it.
     """
     rest_y = template_rest_joints() if rest_joints is None else np.asarray(rest_joints, dtype=np.float64)
     if rest_y.shape != (pm.NUM_JOINTS, 3) or not np.isfinite(rest_y).all():
@@ -97,11 +103,12 @@ def build_rig(
             pb.rotation_mode = "QUATERNION"
         arm.display_type = "STICK"
         obj[RIG_TAG] = 1
+        if proxy_mesh:
+            _add_proxy_mesh(obj, collection or scene.collection)
     except BaseException:
         if obj.mode != "OBJECT":
             bpy.ops.object.mode_set(mode="OBJECT")
-        bpy.data.objects.remove(obj)
-        bpy.data.armatures.remove(arm)
+        remove_rig(obj)
         view_layer.objects.active = prev_active
         raise
     view_layer.objects.active = prev_active if prev_active is not None else obj
@@ -110,6 +117,73 @@ def build_rig(
     if report is not None:
         report({"INFO"}, f"Built SMPL-22 rig {obj.name!r}")
     return obj
+
+
+def proxy_meshes(obj: bpy.types.Object) -> list[bpy.types.Object]:
+    """The proxy body meshes :func:`build_rig` parented to ``obj``."""
+    return [c for c in obj.children if c.type == "MESH" and c.get(PROXY_TAG)]
+
+
+def remove_rig(obj: bpy.types.Object) -> None:
+    """Remove a rig built here: its proxy meshes (objects and mesh data), the object and its armature."""
+    for child in proxy_meshes(obj):
+        mesh = child.data
+        bpy.data.objects.remove(child)
+        if mesh is not None and mesh.users == 0:
+            bpy.data.meshes.remove(mesh)
+    arm = obj.data
+    bpy.data.objects.remove(obj)
+    if arm is not None and arm.users == 0:
+        bpy.data.armatures.remove(arm)
+
+
+def _proxy_radius(length: float) -> float:
+    """Cylinder radius for a bone: a fifth of its length, kept within 3..9 cm."""
+    return float(np.clip(0.2 * length, 0.03, 0.09))
+
+
+def _proxy_geometry(heads: np.ndarray, tails: np.ndarray) -> tuple[np.ndarray, list[tuple[int, ...]]]:
+    """A closed cylinder per bone (armature space): (22 * 2 * sides, 3) vertices, bone j's are block j."""
+    n = _PROXY_SIDES
+    a = 2 * np.pi * np.arange(n) / n
+    verts, faces = [], []
+    for j, (h, t) in enumerate(zip(heads, tails, strict=True)):
+        d = t - h
+        length = float(np.linalg.norm(d))
+        axis = d / length
+        u = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(axis, u)
+        ring = _proxy_radius(length) * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
+        verts += [h + ring, t + ring]
+        base = 2 * n * j
+        faces += [(base + k, base + (k + 1) % n, base + n + (k + 1) % n, base + n + k) for k in range(n)]
+        faces += [tuple(base + k for k in reversed(range(n))), tuple(base + n + k for k in range(n))]
+    return np.concatenate(verts), faces
+
+
+def _add_proxy_mesh(obj: bpy.types.Object, collection: bpy.types.Collection) -> bpy.types.Object:
+    """A body mesh skinned to ``obj``: one cylinder per bone, fully weighted to a vertex group named after it."""
+    bones = [obj.data.bones[n] for n in pm.JOINT_NAMES]
+    heads = np.array([b.head_local for b in bones])
+    tails = np.array([b.tail_local for b in bones])
+    verts, faces = _proxy_geometry(heads, tails)
+    mesh = bpy.data.meshes.new(f"{obj.name}_body")
+    body = bpy.data.objects.new(f"{obj.name}_body", mesh)  # made before anything can fail: remove_rig finds it
+    body[PROXY_TAG] = 1
+    body.parent = obj  # the armature is at its rest placement, so the mesh's local space is armature space
+    collection.objects.link(body)
+    mesh.from_pydata(verts.tolist(), [], faces)
+    mesh.update()
+    _weight_proxy(body, 2 * _PROXY_SIDES)
+    mod = body.modifiers.new("Armature", "ARMATURE")
+    mod.object = obj
+    return body
+
+
+def _weight_proxy(body: bpy.types.Object, per_bone: int) -> None:
+    for j, bone_name in enumerate(pm.JOINT_NAMES):
+        body.vertex_groups.new(name=bone_name).add(list(range(j * per_bone, (j + 1) * per_bone)), 1.0, "REPLACE")
 
 
 def is_smpl_rig(obj: bpy.types.Object | None) -> bool:

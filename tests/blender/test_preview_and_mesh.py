@@ -1,0 +1,171 @@
+"""The SMPL-22 rig's proxy skinned mesh, and the panel's preview render (``mdd.render_preview``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+pytestmark = pytest.mark.blender
+
+from blender_addon import posemath as pm  # noqa: E402
+from blender_addon import rig  # noqa: E402
+from blender_addon.operators import PREVIEW_IMAGE as PREVIEW  # noqa: E402
+
+
+def _counts() -> dict[str, int]:
+    return {k: len(getattr(bpy.data, k)) for k in ("objects", "meshes", "armatures", "actions", "images", "scenes")}
+
+
+def _evaluated_vertices(obj) -> np.ndarray:
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    mesh = ev.to_mesh()
+    co = np.zeros(len(mesh.vertices) * 3)
+    mesh.vertices.foreach_get("co", co)
+    ev.to_mesh_clear()
+    return co.reshape(-1, 3)
+
+
+def test_proxy_mesh_is_skinned_to_every_bone_and_follows_the_pose(bpy_scene):
+    obj = rig.build_rig(bpy_scene, proxy_mesh=True)
+    (body,) = rig.proxy_meshes(obj)
+    assert body.parent == obj and body.name in bpy_scene.collection.objects
+    assert [g.name for g in body.vertex_groups] == list(pm.JOINT_NAMES)
+    mods = [m for m in body.modifiers if m.type == "ARMATURE"]
+    assert len(mods) == 1 and mods[0].object == obj
+    rest = _evaluated_vertices(body)
+    # the cylinders start at the bone heads: every joint has vertices within 10 cm of it
+    heads = np.array([obj.data.bones[n].head_local for n in pm.JOINT_NAMES])
+    assert np.linalg.norm(rest[:, None] - heads[None], axis=2).min(axis=0).max() < 0.1
+    knee = pm.JOINT_NAMES.index("L_knee")
+    per_bone = len(rest) // pm.NUM_JOINTS
+    shin = slice(knee * per_bone, (knee + 1) * per_bone)
+    obj.pose.bones["L_knee"].rotation_quaternion = (np.cos(0.5), np.sin(0.5), 0.0, 0.0)  # 1 rad about X
+    bpy.context.view_layer.update()
+    posed = _evaluated_vertices(body)
+    assert np.linalg.norm(posed[shin] - rest[shin], axis=1).max() > 0.1  # the shin swings with its bone
+    untouched = np.ones(len(rest), bool)
+    for n in ("L_knee", "L_ankle", "L_foot"):  # the bone and its children move; nothing else does
+        j = pm.JOINT_NAMES.index(n)
+        untouched[j * per_bone:(j + 1) * per_bone] = False
+    np.testing.assert_allclose(posed[untouched], rest[untouched], atol=1e-6)
+
+
+def test_rig_with_mesh_is_removed_whole(bpy_scene):
+    before = _counts()
+    rig.remove_rig(rig.build_rig(bpy_scene, proxy_mesh=True))
+    assert _counts() == before
+
+
+def test_failure_while_skinning_leaves_nothing(bpy_scene, monkeypatch):
+    before = _counts()
+
+    def broken(*_a, **_k):
+        raise RuntimeError("skinning failed")
+
+    monkeypatch.setattr(rig, "_weight_proxy", broken)
+    with pytest.raises(RuntimeError, match="skinning failed"):
+        rig.build_rig(bpy_scene, proxy_mesh=True)
+    assert _counts() == before
+
+
+def test_no_proxy_mesh_by_default(bpy_scene):
+    obj = rig.build_rig(bpy_scene)
+    assert rig.proxy_meshes(obj) == [] and len(bpy.data.meshes) == 0
+
+
+# -- the preview -------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def addon(bpy_scene):
+    import blender_addon
+
+    blender_addon.register()
+    yield bpy_scene
+    blender_addon.unregister()
+
+
+def _keyed_rig(scene):
+    from addon_helpers import fixture_motion
+
+    from blender_addon import keying
+
+    joints = fixture_motion("03_jump")
+    obj = rig.build_rig(scene, pm.fit_rest_joints(joints))
+    keying.key_motion(obj, joints, name="jump", scene=scene)
+    scene.mdd.target = obj
+    return obj, joints
+
+
+def test_preview_without_a_rig_is_an_error_and_changes_nothing(addon):
+    before = _counts()
+    with pytest.raises(RuntimeError, match="SMPL-22 rig"):
+        bpy.ops.mdd.render_preview()
+    assert _counts() == before and PREVIEW not in bpy.data.images
+
+
+def test_preview_without_libegl_is_one_line_and_changes_nothing(addon, monkeypatch):
+    import ctypes
+
+    from blender_addon import render
+
+    obj, _ = _keyed_rig(addon)
+    frame = addon.frame_current
+    real = ctypes.CDLL
+
+    def no_egl(name, *a, **k):
+        if "EGL" in str(name):
+            raise OSError(f"{name}: cannot open shared object file")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(render.ctypes, "CDLL", no_egl)
+    before = _counts()
+    with pytest.raises(RuntimeError, match="libEGL") as err:
+        bpy.ops.mdd.render_preview()
+    assert "\n" not in str(err.value).strip()
+    assert _counts() == before and PREVIEW not in bpy.data.images and addon.frame_current == frame
+
+
+def test_preview_renders_four_frames_of_the_shown_sample(addon):
+    from blender_addon import render
+
+    try:
+        render.check_egl()
+    except render.RenderUnavailableError as err:
+        pytest.skip(str(err))
+    obj, joints = _keyed_rig(addon)
+    addon.frame_set(7)
+    before = _counts()
+    assert bpy.ops.mdd.render_preview() == {"FINISHED"}
+    img = bpy.data.images[PREVIEW]
+    assert tuple(img.size) == (256, 256)
+    assert _counts() == {**before, "images": before["images"] + 1}  # the render scene and PNGs are gone
+    assert addon.frame_current == 7
+    px = np.zeros(256 * 256 * 4, np.float32)
+    img.pixels.foreach_get(px)
+    px = px.reshape(256, 256, 4)[..., :3]
+    for r in range(2):
+        for c in range(2):
+            tile = px[r * 128:(r + 1) * 128, c * 128:(c + 1) * 128]
+            b, rr = tile[..., 2], tile[..., 0]
+            assert ((b > rr + 0.3) & (b > tile[..., 1] + 0.15)).sum() >= 10  # the body's blue left side in each
+    preview = np.zeros(256 * 256 * 4, np.float32)  # the panel draws the preview: it holds the same grid
+    assert tuple(img.preview.image_size) == (256, 256)
+    img.preview.image_pixels_float.foreach_get(preview)
+    np.testing.assert_allclose(preview.reshape(256, 256, 4)[..., :3], px, atol=1e-6)
+    # the rig's evaluated joints are what was drawn: they match the keyed motion at the picked frames
+    from blender_addon.operators import rig_joints
+
+    picks = 1 + render.sample_frames(len(joints), 4)
+    np.testing.assert_allclose(rig_joints(obj, addon, picks), joints[picks - 1], atol=1e-3)
+    again = bpy.ops.mdd.render_preview()  # a second render reuses the image
+    assert again == {"FINISHED"} and len(bpy.data.images) == before["images"] + 1
+
+
+def test_create_rig_operator_adds_the_mesh_when_asked(addon):
+    assert bpy.ops.mdd.create_rig() == {"FINISHED"}
+    assert rig.proxy_meshes(addon.mdd.target) == []
+    addon.mdd.proxy_mesh = True
+    assert bpy.ops.mdd.create_rig() == {"FINISHED"}
+    assert len(rig.proxy_meshes(addon.mdd.target)) == 1
