@@ -80,18 +80,24 @@ def _check_arguments(args: argparse.Namespace) -> tuple[str, list[str]]:
     prompt = P.check_prompts(prompt, name="--prompt")[0]
     if args.length is not None and not (math.isfinite(args.length) and args.length > 0):
         raise ValueError(f"--length must be a positive number of seconds, got {args.length}")
+    _check_sampling_arguments(args)
+    return prompt, _formats(args.format)
+
+
+def _check_sampling_arguments(args: argparse.Namespace) -> None:
+    """--samples, --scale, --steps and --seed, shared by the single-prompt and the timeline paths."""
+    from mdd_core import pipeline as P
+
     P.check_samples(args.samples, name="--samples")
     if args.scale is not None:
         P.check_scale(args.scale, name="--scale")
-    if args.steps is not None and (args.steps < 1):
+    if args.steps is not None and args.steps < 1:
         raise ValueError(f"--steps must be a whole number >= 1, got {args.steps}")
     P.check_seed(args.seed, name="--seed")
-    return prompt, _formats(args.format)
 
 
 def _check_timeline_arguments(args: argparse.Namespace) -> tuple[list[tuple[str, float]], list[str]]:
     """--timeline's segments, parsed (their lengths are checked against the model once it is loaded)."""
-    from mdd_core import pipeline as P
     from mdd_core import timeline as TL
 
     if args.prompt is not None or args.prompt_text is not None:
@@ -108,12 +114,7 @@ def _check_timeline_arguments(args: argparse.Namespace) -> tuple[list[tuple[str,
     for i, (prompt, _seconds) in enumerate(segments):
         if not prompt.strip():
             raise ValueError(f"--timeline: segment {i + 1} ({prompt!r}, {_seconds:g} s): the prompt is empty")
-    P.check_samples(args.samples, name="--samples")
-    if args.scale is not None:
-        P.check_scale(args.scale, name="--scale")
-    if args.steps is not None and (args.steps < 1):
-        raise ValueError(f"--steps must be a whole number >= 1, got {args.steps}")
-    P.check_seed(args.seed, name="--seed")
+    _check_sampling_arguments(args)
     formats = _formats(args.format)
     overlap = TL.DEFAULT_OVERLAP_TOKENS if args.overlap is None else args.overlap
     if overlap < 0:

@@ -1,6 +1,6 @@
 """``MDDPipeline``: VQ-VAE + HSA text encoder + denoiser + schedule, composed as diffusers does (STYLE §1).
 
-    pipe = MDDPipeline.from_pretrained("assets/default_model")
+    pipe = MDDPipeline.from_pretrained()  # the embedded model in assets/, or a local folder
     out = pipe("a person walks forward", length=120, samples=4, scale=2.5, steps=100, seed=0)
     out.joints  # (4, 120, 22, 3) metres, Y up
 

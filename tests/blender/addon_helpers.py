@@ -114,3 +114,22 @@ class Recorder:
 
     def report(self, level: set[str], message: str) -> None:
         self.reports.append((next(iter(level)), message))
+
+
+def drive_modal(job, done, rec: Recorder, *, events=(), timeout: float = 60.0):
+    """Drive a ModalGeneration as Blender would: the given events, then TIMER ticks until it ends."""
+    import time
+
+    import bpy
+
+    from blender_addon import modal
+
+    run = modal.ModalGeneration(job, done, report=rec.report, progress=rec)
+    answers = [run.step(bpy.context, e) for e in events]
+    deadline = time.monotonic() + timeout
+    while answers == [] or answers[-1] in ({"PASS_THROUGH"}, {"RUNNING_MODAL"}):
+        assert time.monotonic() < deadline, "generation did not end"
+        time.sleep(modal.TIMER_STEP / 2)
+        answers.append(run.step(bpy.context, "TIMER"))
+    assert modal.active() is None and rec.ended == 1
+    return answers

@@ -8,7 +8,6 @@ BLENDER.md §10), so ``modal.ModalGeneration`` -- everything ``modal()`` does --
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("one_thread_workers")]
 
-from addon_helpers import Recorder, fixture_motion  # noqa: E402
+from addon_helpers import Recorder, drive_modal, fixture_motion  # noqa: E402
 
 from blender_addon import generate, modal  # noqa: E402
 from blender_addon.keying import key_motion  # noqa: E402
@@ -86,17 +85,8 @@ def snapshot(scene) -> dict:
 
 
 def _run(job, rec: Recorder, *, events=(), timeout: float = 60.0):
-    """Drive a ModalGeneration as Blender would: the given events, then TIMER ticks until it ends."""
     done = lambda context, joints: key_generated(context, _request(), joints)  # noqa: E731
-    run = modal.ModalGeneration(job, done, report=rec.report, progress=rec)
-    answers = [run.step(bpy.context, e) for e in events]
-    deadline = time.monotonic() + timeout
-    while answers == [] or answers[-1] in ({"PASS_THROUGH"}, {"RUNNING_MODAL"}):
-        assert time.monotonic() < deadline, "generation did not end"
-        time.sleep(modal.TIMER_STEP / 2)
-        answers.append(run.step(bpy.context, "TIMER"))
-    assert modal.active() is None and rec.ended == 1
-    return answers
+    return drive_modal(job, done, rec, events=events, timeout=timeout)
 
 
 def test_execute_runs_blocking_in_process_and_keys_one_action_per_sample(addon, tiny_model):

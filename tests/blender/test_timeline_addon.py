@@ -9,7 +9,6 @@ Blender cannot run modal operators headless.
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +17,9 @@ import pytest
 bpy = pytest.importorskip("bpy")
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("one_thread_workers")]
 
-from addon_helpers import Recorder, evaluated_joints, fixture_motion  # noqa: E402
+from addon_helpers import Recorder, drive_modal, evaluated_joints, fixture_motion  # noqa: E402
 
-from blender_addon import generate, modal, panel  # noqa: E402
+from blender_addon import generate, panel  # noqa: E402
 from blender_addon.keying import key_motion  # noqa: E402
 from blender_addon.operators import key_generated, settings_request  # noqa: E402
 from blender_addon.properties import segment_frames, timeline_segments  # noqa: E402
@@ -97,17 +96,8 @@ def _user_scene(scene):
 
 
 def _run(job, rec: Recorder, *, events=(), timeout: float = 60.0):
-    """Drive a ModalGeneration as Blender would: the given events, then TIMER ticks until it ends."""
     done = lambda context, joints: key_generated(context, _request(), joints)  # noqa: E731
-    run = modal.ModalGeneration(job, done, report=rec.report, progress=rec)
-    answers = [run.step(bpy.context, e) for e in events]
-    deadline = time.monotonic() + timeout
-    while answers == [] or answers[-1] in ({"PASS_THROUGH"}, {"RUNNING_MODAL"}):
-        assert time.monotonic() < deadline, "generation did not end"
-        time.sleep(modal.TIMER_STEP / 2)
-        answers.append(run.step(bpy.context, "TIMER"))
-    assert modal.active() is None and rec.ended == 1
-    return answers
+    return drive_modal(job, done, rec, events=events, timeout=timeout)
 
 
 # ---------------------------------------------------------------------------------------------------------------
