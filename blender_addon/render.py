@@ -542,10 +542,12 @@ def render_dataset(
     *,
     split: str = "all",
     limit: int | None = None,
+    only: Sequence[str] | None = None,
     progress: bool = True,
     report: Callable[[str], object] = print,
 ) -> dict:
-    """Render every clip of ``dataset`` (or the first ``limit``) to ``out/<clip_id>/``, skipping those done.
+    """Render every clip of ``dataset`` (or the first ``limit``; or those of ``only`` among them) to
+    ``out/<clip_id>/``, skipping those done.
 
     Returns ``{"rendered", "skipped", "failed": {clip_id: reason}}``; a clip that fails (bad joints)
     is reported and the others go on.
@@ -558,7 +560,11 @@ def render_dataset(
 
     settings = settings or RenderSettings()
     dataset, out = Path(dataset), Path(out)
-    clips = dataset_clips(dataset, split)[: limit if limit is not None else None]
+    clips = dataset_clips(dataset, split)
+    if only is not None:
+        wanted = set(only)
+        clips = [c for c in clips if c in wanted]
+    clips = clips[: limit if limit is not None else None]
     check_egl()
     _check_settings(out, settings, dataset)
     for stale in out.glob(".*.tmp-*"):  # clip folders of a run that was killed mid-clip
@@ -591,6 +597,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=int, default=224, help="square frame size in pixels (default 224)")
     p.add_argument("--split", default="all", help="train, val, test or all (default)")
     p.add_argument("--limit", type=int, default=None, help="render only the first N clips")
+    p.add_argument("--clips", default=None, help="a file of clip ids, one a line: render only those")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -634,7 +641,12 @@ def _main(args: argparse.Namespace) -> int:
             paths = render_joints(np.load(source, allow_pickle=False), args.out, settings)
             print(f"wrote {len(paths)} frames to {args.out}")
             return 0
-        summary = render_dataset(source, args.out, settings, split=args.split, limit=args.limit,
+        only = None
+        if args.clips:
+            if not Path(args.clips).is_file():
+                raise FileNotFoundError(f"--clips {args.clips}: file not found")
+            only = Path(args.clips).read_text(encoding="utf-8").split()
+        summary = render_dataset(source, args.out, settings, split=args.split, limit=args.limit, only=only,
                                  progress=not args.no_progress)
     except (RenderUnavailableError, OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("mdd_core.captioner.render_cmd", "render clips to PNG frames (Workbench; needs bpy and libEGL)"),
     "caption-train": ("mdd_core.captioner.train", "train the motion captioner on rendered frames of curated clips"),
     "caption": ("mdd_core.captioner.generate", "write several captions per rendered clip by nucleus sampling"),
+    "caption-eval": ("mdd_core.captioner.evaluate", "BLEU-4, ROUGE-L, R-precision, MM-Dist: generated vs human"),
     "caption-filter": ("mdd_core.captioner.filter", "keep captions by MM-Dist and write an automatic-caption dataset"),
     "wmc": ("mdd_core.captioner.wmc", "render, caption, filter: an automatic-caption dataset from motions"),
     "generate": ("mdd_core.generate", "generate motion from a prompt with a trained pipeline"),

@@ -145,8 +145,11 @@ def _joints(folder: HumanML3DFolder, clip_id: str, features: np.ndarray) -> np.n
 
 def build_automatic_dataset(captions: dict[str, list[str]], source: HumanML3DFolder, scorer: PairScorer,
                             threshold: Threshold, out: str | Path, *, overwrite: bool = False,
-                            provenance: dict | None = None) -> dict:
-    """Score, filter and write the automatic-caption dataset; returns the summary (also in ``wmc.json``)."""
+                            provenance: dict | None = None, all_train: bool = False) -> dict:
+    """Score, filter and write the automatic-caption dataset; returns the summary (also in ``wmc.json``).
+
+    Clips keep their split in ``source``; with ``all_train`` every kept clip goes to train (an
+    auxiliary training corpus)."""
     if threshold.value != threshold.value:  # NaN
         raise ValueError("threshold: NaN")
     out = Path(out)
@@ -172,7 +175,8 @@ def build_automatic_dataset(captions: dict[str, list[str]], source: HumanML3DFol
             records += [{"clip_id": clip_id, "caption": t, "mm_dist": round(float(d), 6),
                          "kept": bool(d <= threshold.value)} for t, d in zip(texts, dist, strict=True)]
             if keep:
-                writer.add(clip_id, features, _joints(source, clip_id, features), keep, splits.get(clip_id, "train"))
+                split = "train" if all_train else splits.get(clip_id, "train")
+                writer.add(clip_id, features, _joints(source, clip_id, features), keep, split)
                 kept_total += len(keep)
                 clips_kept += 1
         if not kept_total:

@@ -15,11 +15,13 @@ from mdd_core.errors import MDDError
 
 
 def render_command(source: str, out: str, *, frames: int = 8, size: int = 224, split: str = "all",
-                   limit: int | None = None, progress: bool = True) -> list[str]:
+                   limit: int | None = None, clips: str | None = None, progress: bool = True) -> list[str]:
     cmd = [sys.executable, "-m", "blender_addon.render", source, "--out", out, "--frames", str(frames),
            "--size", str(size), "--split", split]
     if limit is not None:
         cmd += ["--limit", str(limit)]
+    if clips:
+        cmd += ["--clips", clips]
     if not progress:
         cmd.append("--no-progress")
     return cmd
@@ -40,9 +42,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", type=int, default=224, help="square frame size in pixels (default 224)")
     p.add_argument("--split", default="all", help="train, val, test or all (default)")
     p.add_argument("--limit", type=int, default=None, help="render only the first N clips")
+    p.add_argument("--clips", default=None, help="a file of clip ids, one a line: render only those")
     p.add_argument("--no-progress", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
     return run_render(render_command(args.source, args.out, frames=args.frames, size=args.size, split=args.split,
-                                     limit=args.limit, progress=not args.no_progress))
+                                     limit=args.limit, clips=args.clips, progress=not args.no_progress))

@@ -26,7 +26,12 @@ import numpy as np
 import torch
 
 from mdd_core.captioner.data import CaptionPairs
-from mdd_core.captioner.model import CaptionerConfig, MotionCaptioner, build_word_tokenizer
+from mdd_core.captioner.model import (
+    CaptionerConfig,
+    MotionCaptioner,
+    build_word_tokenizer,
+    load_pretrained_language_side,
+)
 from mdd_core.config import ConfigBase, atomic_write_text
 from mdd_core.data.humanml3d import HumanML3DFolder
 from mdd_core.errors import DatasetError
@@ -34,7 +39,7 @@ from mdd_core.training import ddp
 from mdd_core.training.loop import LoopConfig, fit
 from mdd_core.training.sampler import EpochSampler, shard
 
-PRESETS = ("tiny", "paper")
+PRESETS = ("tiny", "minilm", "paper")
 
 
 @dataclasses.dataclass
@@ -46,9 +51,9 @@ class CaptionTrainOptions(ConfigBase):
     preset: str = "tiny"
     blip2: str = ""  # the paper preset's BLIP-2 folder
     num_frames: int = 8
-    image_size: int = 64  # tiny preset; the paper preset uses BLIP-2's 224
-    width: int = 128  # tiny preset
-    layers: int = 2  # tiny preset
+    image_size: int = 64  # tiny and minilm presets; the paper preset uses BLIP-2's 224
+    width: int = 128  # tiny and minilm: vision encoder and Q-Former width (tiny: the language model's too)
+    layers: int = 2  # tiny and minilm: layers of the vision encoder and Q-Former (tiny: the language model's too)
     steps: int = 3000
     batch_size: int = 16
     lr: float = 5e-4
@@ -56,6 +61,7 @@ class CaptionTrainOptions(ConfigBase):
     weight_decay: float = 0.05
     grad_clip: float = 1.0
     val_every: int = 250
+    select: str = "last"  # "val_loss": OUT/captioner is the weights of the lowest validation loss
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -63,6 +69,8 @@ class CaptionTrainOptions(ConfigBase):
             raise ValueError(f"preset must be one of {PRESETS}, got {self.preset!r}")
         if self.preset == "paper" and not self.blip2:
             raise ValueError("the paper preset needs --blip2 FOLDER (BLIP-2 ViT-G + OPT-2.7B weights)")
+        if self.select not in ("last", "val_loss"):
+            raise ValueError(f"select must be 'last' or 'val_loss', got {self.select!r}")
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("steps and batch_size must be >= 1")
 
@@ -89,6 +97,11 @@ def build_model(opts: CaptionTrainOptions, train: CaptionPairs | None, out: Path
     if opts.preset == "paper":
         config = CaptionerConfig.paper(opts.blip2, num_frames=opts.num_frames)
         return MotionCaptioner(config, AutoTokenizer.from_pretrained(opts.blip2))
+    if opts.preset == "minilm":
+        config = CaptionerConfig.minilm(num_frames=opts.num_frames, image_size=opts.image_size, width=opts.width,
+                                        layers=opts.layers)
+        _, tokenizer = load_pretrained_language_side(config.pretrained_language_model, weights=False)
+        return MotionCaptioner(config, tokenizer)
     tok_dir = out / "tokenizer"
     if tok_dir.is_dir():
         tokenizer = AutoTokenizer.from_pretrained(str(tok_dir))
@@ -142,7 +155,10 @@ def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool 
 
         def validate(m: MotionCaptioner, step: int) -> dict[str, float]:
             losses = [float(m(*_to(val.batch(b, c.image_mean, c.image_std), info.device))) for b in val_batches]
-            return {"val_loss": float(np.mean(losses))}
+            val_loss = float(np.mean(losses))
+            if opts.select == "val_loss" and info.is_main and val_loss < _best(out)[1]:
+                _save_best(m, out, step, val_loss)
+            return {"val_loss": val_loss}
 
         loop = LoopConfig(total_steps=opts.steps, lr=opts.lr, betas=(0.9, 0.999), weight_decay=opts.weight_decay,
                           schedule="cosine", warmup_steps=opts.warmup_steps, min_lr=opts.lr * 0.05,
@@ -156,11 +172,42 @@ def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool 
                    "parameters": sum(p.numel() for p in model.parameters()),
                    "trainable": sum(p.numel() for p in model.parameters() if p.requires_grad)}
         if info.is_main and not result.interrupted and result.step >= opts.steps:
-            model.save_pretrained(out / "captioner")
+            best_step, best_loss = _best(out)
+            if opts.select == "val_loss" and best_step >= 0:
+                summary["selected"] = {"step": best_step, "val_loss": best_loss}
+                MotionCaptioner.from_pretrained(out / BEST).save_pretrained(out / "captioner")
+            else:
+                model.save_pretrained(out / "captioner")
             atomic_write_text(out / "training.json", json.dumps(summary, indent=2) + "\n")
         return summary
     finally:
         ddp.teardown()
+
+
+BEST = "best_val_loss"  # OUT/best_val_loss: the captioner at the lowest validation loss so far (--select val_loss)
+
+
+def _best(out: Path) -> tuple[int, float]:
+    """(step, validation loss) of the saved best captioner, (-1, inf) when none is saved yet."""
+    path = out / BEST / "selected.json"
+    if not path.is_file():
+        return -1, float("inf")
+    data = json.loads(path.read_text())
+    return int(data["step"]), float(data["val_loss"])
+
+
+def _save_best(model: MotionCaptioner, out: Path, step: int, val_loss: float) -> None:
+    tmp = out / f"{BEST}.new"
+    model.save_pretrained(tmp)
+    atomic_write_text(tmp / "selected.json", json.dumps({"step": step, "val_loss": val_loss}) + "\n")
+    old = out / f"{BEST}.old"
+    if (out / BEST).exists():
+        (out / BEST).rename(old)
+    tmp.rename(out / BEST)
+    if old.exists():
+        import shutil
+
+        shutil.rmtree(old)
 
 
 def _to(batch: tuple[torch.Tensor, list[str]], device: torch.device) -> tuple[torch.Tensor, list[str]]:
@@ -189,6 +236,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--grad-clip", type=float, default=d.grad_clip)
     p.add_argument("--val-every", type=int, default=d.val_every)
+    p.add_argument("--select", choices=("last", "val_loss"), default=d.select,
+                   help="OUT/captioner: the last weights or those of the lowest validation loss")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
@@ -202,7 +251,7 @@ def options_from_args(args: argparse.Namespace) -> CaptionTrainOptions:
     return CaptionTrainOptions(
         frames=resolved(args.frames), dataset=resolved(args.dataset), preset=args.preset, blip2=resolved(args.blip2),
         num_frames=args.num_frames, image_size=args.image_size, width=args.width, layers=args.layers,
-        steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup_steps,
+        steps=args.steps, batch_size=args.batch_size, select=args.select, lr=args.lr, warmup_steps=args.warmup_steps,
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, val_every=args.val_every, seed=args.seed,
     )  # fmt: skip
 

@@ -2,8 +2,17 @@
 
 ::
 
-    mdd wmc --motions DATASET --captioner runs/captioner/captioner --evaluator runs/evaluator/evaluator \\
-        --out AUTO_DATASET (--calibration CURATED [--percentile 90] | --threshold TAU) [--per-clip 5]
+    mdd wmc --motions DATASET_OR_MOCAP_FOLDER --captioner runs/captioner/captioner \\
+        --evaluator runs/evaluator/evaluator --out AUTO_DATASET \\
+        (--calibration CURATED [--percentile 90] | --threshold TAU) [--per-clip 5] [--out-split train]
+
+``--motions`` is a HumanML3D-layout dataset or a folder of mocap files (BVH, ASF/AMC, optionally
+``.xz``), which is first imported into ``WORK/motions`` (``mdd import``'s windows and mirrors; its
+``--fps``, ``--licence``, ``--commercial`` and ``--subject-regex`` apply). ``--uncaptioned-by
+humanml3d,kitml`` captions only the clips that have no caption of those origins in the dataset's
+``captions.tsv`` (e.g. the CMU windows no human caption covers). ``--out-split train`` puts every
+kept clip in the train split of the result (an auxiliary training corpus); the default keeps the
+source's splits, so a curated test split never leaks into training.
 
 render (``python -m blender_addon.render``, frames as many as the captioner reads) -> caption
 (:func:`caption_clips`, nucleus sampling) -> filter (:func:`build_automatic_dataset`, MM-Dist <= tau).
@@ -21,7 +30,8 @@ from mdd_core.errors import MDDError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--motions", required=True, help="dataset of (uncaptioned) motions in HumanML3D layout")
+    p.add_argument("--motions", required=True,
+                   help="(uncaptioned) motions: a dataset in HumanML3D layout or a folder of mocap files")
     p.add_argument("--captioner", required=True, help="a captioner folder (caption-train's OUT/captioner)")
     p.add_argument("--evaluator", required=True, help="evaluator folder (mdd train-eval's OUT/evaluator)")
     p.add_argument("--out", required=True, help="the automatic-caption dataset to write")
@@ -36,6 +46,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--percentile", type=float, default=90.0, help="tau percentile on --calibration's pairs")
     p.add_argument("--calibration", default="", help="curated dataset to calibrate tau on")
     p.add_argument("--calibration-split", default="val")
+    p.add_argument("--uncaptioned-by", default="",
+                   help="comma-separated caption origins (captions.tsv): caption only clips with none of them")
+    p.add_argument("--out-split", choices=("keep", "train"), default="keep",
+                   help="splits of the result: the source's (default) or every clip in train")
+    p.add_argument("--fps", type=float, default=None, help="mocap folder: true frame rate of the files")
+    p.add_argument("--licence", default="unknown", help="mocap folder: licence of the motion data")
+    p.add_argument("--commercial", action="store_true", help="mocap folder: the licence allows commercial use")
+    p.add_argument("--subject-regex", default=r"^([^_]+)", help="mocap folder: subject = group 1 on the file name")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-progress", action="store_true")
@@ -53,15 +71,23 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not args.overwrite:
         raise ValueError(f"--out {out}: already exists (pass --overwrite to replace it)")
     work = Path(args.work or f"{out}.work")
-    source = HumanML3DFolder(args.motions)
+    source = HumanML3DFolder(_motions_dataset(args, work))
     model = MotionCaptioner.from_pretrained(args.captioner, device=args.device)
     scorer = MMDistScorer.from_folder(args.evaluator, device=args.device)
     frames = work / "frames"
+    clip_ids = _clips(source, args.split)
+    if args.uncaptioned_by:
+        clip_ids = without_captions_of(source, clip_ids, [o.strip() for o in args.uncaptioned_by.split(",")])
+        if not clip_ids:
+            raise ValueError(f"--uncaptioned-by {args.uncaptioned_by}: every clip of {source.root} has such a caption")
+    work.mkdir(parents=True, exist_ok=True)
+    selection = work / "clips.txt"
+    selection.write_text("".join(f"{c}\n" for c in clip_ids), encoding="utf-8")
     status = run_render(render_command(str(source.root), str(frames), frames=model.config.num_frames,
-                                       size=args.size, split=args.split, progress=not args.no_progress))
+                                       size=args.size, split=args.split, clips=str(selection),
+                                       progress=not args.no_progress))
     if status != 0:
         raise MDDError(f"wmc: rendering {source.root} failed (exit status {status}); see the message above")
-    clip_ids = _clips(source, args.split)
     done = {c for c in clip_ids if (frames / c / "frames.json").is_file()}
     captions_file = work / "captions.tsv"
     if captions_file.is_file() and set(read_captions_tsv(captions_file)) >= done:
@@ -79,11 +105,51 @@ def run(args: argparse.Namespace) -> int:
     provenance = {"captioner": str(Path(args.captioner).resolve()), "evaluator": str(Path(args.evaluator).resolve()),
                   "sampling": {"per_clip": args.per_clip, "top_p": args.top_p, "temperature": args.temperature,
                                "seed": args.seed}}
+    provenance["selection"] = {"split": args.split, "uncaptioned_by": args.uncaptioned_by,
+                               "out_split": args.out_split}
     s = build_automatic_dataset(captions, source, scorer, threshold, out, overwrite=args.overwrite,
-                                provenance=provenance)
+                                provenance=provenance, all_train=args.out_split == "train")
     print(f"wmc: tau {threshold.value:.4f} ({threshold.rule}); kept {s['captions_kept']}/{s['captions']} captions "
           f"({100 * s['share_kept']:.1f}%) of {s['clips_kept']}/{s['clips']} clips from {s['source']} -> {out}")
     return 0
+
+
+def _motions_dataset(args: argparse.Namespace, work: Path) -> Path:
+    """``--motions`` as a dataset folder: itself, or its mocap files imported into ``WORK/motions``."""
+    motions = Path(args.motions)
+    if not motions.exists():
+        raise ValueError(f"--motions {motions}: not found")
+    if (motions / "new_joint_vecs").is_dir():
+        return motions
+    imported = work / "motions"
+    if (imported / "new_joint_vecs").is_dir():  # imported by an earlier, interrupted run
+        return imported
+    from mdd_core.data import import_cmd
+
+    if not import_cmd.find_mocap_files([motions]):
+        raise ValueError(f"--motions {motions}: neither a HumanML3D-layout dataset nor a folder with mocap files "
+                         "(.bvh, .amc, optionally .xz)")
+    work.mkdir(parents=True, exist_ok=True)
+    import_cmd.run(argparse.Namespace(
+        inputs=[motions], out=imported, captions=None, fps=args.fps, name=f"{motions.name}_motions",
+        caption_kind="automatic", licence=args.licence, commercial=args.commercial,
+        subject_regex=args.subject_regex, require_captions=False, no_mirror=False, overwrite=False))
+    return imported
+
+
+def without_captions_of(source, clip_ids: list[str], origins: list[str]) -> list[str]:  # noqa: ANN001
+    """The clips of ``clip_ids`` none of whose captions has one of ``origins`` (read from captions.tsv)."""
+    import csv
+
+    table = source.root / "captions.tsv"
+    if not table.is_file():
+        raise ValueError(f"--uncaptioned-by: {table} not found (the dataset records no caption origins)")
+    covered: set[str] = set()
+    with table.open(encoding="utf-8", newline="") as f:
+        for row in csv.DictReader(f, delimiter="\t"):
+            if row.get("origin") in origins:
+                covered.add(row["clip_id"])
+    return [c for c in clip_ids if c not in covered]
 
 
 def _clips(source, split: str) -> list[str]:  # noqa: ANN001 - a HumanML3DFolder

@@ -177,9 +177,10 @@ def fit(
     root = out_dir / "checkpoints"
     model.to(info.device)
     _seed_everything(config.seed, info.rank)
-    optimizer = torch.optim.AdamW(
-        model.parameters(), lr=config.lr, betas=tuple(config.betas), weight_decay=config.weight_decay
-    )
+    # a model may ask for parameter groups whose learning rate is a multiple ("lr_scale") of the
+    # schedule's, e.g. a warm-started part tuned more gently than parts trained from scratch
+    groups = model.optimizer_param_groups() if hasattr(model, "optimizer_param_groups") else model.parameters()
+    optimizer = torch.optim.AdamW(groups, lr=config.lr, betas=tuple(config.betas), weight_decay=config.weight_decay)
     ema = EMAWeights(model, config.ema_decay) if config.ema_decay > 0 else None
     log = MetricsLog(out_dir, enabled=info.is_main)
     step = 0
@@ -235,7 +236,7 @@ def fit(
                     config.min_lr,
                 )
                 for group in optimizer.param_groups:
-                    group["lr"] = lr
+                    group["lr"] = lr * group.get("lr_scale", 1.0)
                 train_model.train()
                 loss, parts = loss_fn(train_model, get_batch(step))
                 if not torch.isfinite(loss):

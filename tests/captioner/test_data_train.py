@@ -65,3 +65,21 @@ def test_train_writes_a_loadable_captioner_and_resumes_exactly(frames_dir, datas
 def test_paper_preset_without_blip2_is_refused():
     with pytest.raises(ValueError, match="--blip2"):
         CaptionTrainOptions(preset="paper")
+
+
+def test_select_val_loss_keeps_the_weights_of_the_best_validation(frames_dir, dataset_dir, tmp_path):
+    from mdd_core.captioner.train import BEST
+
+    out = tmp_path / "run"
+    summary = train_captioner(_opts(frames_dir, dataset_dir, steps=6, val_every=2, select="val_loss"), out,
+                              progress=False)
+    log = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    vals = {row["step"]: row["val_loss"] for row in log if "val_loss" in row}
+    best_step = min(vals, key=vals.get)
+    assert summary["selected"] == {"step": best_step, "val_loss": vals[best_step]}
+    chosen = MotionCaptioner.from_pretrained(out / "captioner")
+    best = MotionCaptioner.from_pretrained(out / BEST)
+    for (name, a), b in zip(chosen.state_dict().items(), best.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, msg=name)
+    with pytest.raises(ValueError, match="select"):
+        _opts(frames_dir, dataset_dir, select="best")

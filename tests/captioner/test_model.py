@@ -181,3 +181,32 @@ def test_paper_preset_loads_blip2_freezes_the_language_model_and_saves_only_tune
     with torch.no_grad():
         frames = toy_frames(1)
         torch.testing.assert_close(loaded.prefix(frames), model.prefix(frames))
+
+
+def test_minilm_preset_warm_starts_the_language_side_from_the_shipped_weights(tmp_path):
+    from mdd_core.captioner.model import load_pretrained_language_side
+    from mdd_core.text.hsa import load_backbone, resolve_backbone
+
+    config = CaptionerConfig.minilm(num_frames=2, image_size=32, width=32, layers=1, max_caption_tokens=12)
+    _, tokenizer = load_pretrained_language_side(config.pretrained_language_model, weights=False)
+    assert (tokenizer.bos_token, tokenizer.eos_token) == ("[CLS]", "[SEP]")
+    torch.manual_seed(0)
+    model = MotionCaptioner(config, tokenizer)
+    encoder, _ = load_backbone(resolve_backbone(config.pretrained_language_model))
+    # the decoder's self-attention is the encoder's, the prediction head is new
+    torch.testing.assert_close(model.language_model.bert.encoder.layer[2].attention.self.query.weight,
+                               encoder.encoder.layer[2].attention.self.query.weight)
+    groups = model.optimizer_param_groups()
+    lm_ids = {id(p) for p in model.language_model.parameters()}
+    assert [g.get("lr_scale", 1.0) for g in groups] == [1.0, 0.1]
+    assert {id(p) for p in groups[1]["params"]} == lm_ids and not lm_ids & {id(p) for p in groups[0]["params"]}
+
+    frames = torch.randn(2, 2, 3, 32, 32)
+    texts = ["a person walks forward.", "someone jumps twice"]
+    loss = model.loss(frames, texts)
+    assert torch.isfinite(loss) and float(loss.detach()) > 1.0
+    model.save_pretrained(tmp_path / "cap")
+    loaded = MotionCaptioner.from_pretrained(tmp_path / "cap")
+    torch.testing.assert_close(loaded.loss(frames, texts), model.eval().loss(frames, texts))
+    drawn = loaded.sample(frames, 2, max_new_tokens=4, generator=torch.Generator().manual_seed(0))
+    assert len(drawn) == 2 and all(len(row) == 2 for row in drawn)

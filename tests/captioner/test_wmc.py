@@ -57,3 +57,64 @@ def test_wmc_builds_an_automatic_dataset_from_motions(tmp_path):
     pairs = json.loads((out / "wmc.json").read_text())["pairs"]
     assert pairs and all(p["kept"] and p["mm_dist"] > 0 for p in pairs)
     assert set(auto.ids("train")) | set(auto.ids("val")) == set(CAPTIONS)
+
+
+def test_uncaptioned_by_selects_clips_without_captions_of_those_origins(tmp_path):
+    motions = write_dataset(tmp_path / "motions")
+    rows = ["clip_id\tcaption_no\torigin\tcaption", "walk\t0\thumanml3d\ta person walks forward.",
+            "jump\t0\tmotion\ta person jumps up and down", "wave\t0\tkitml\ta person waves the left hand",
+            "sit\t0\tcmu_description\ta person sits down, then stands up"]
+    (motions / "captions.tsv").write_text("\n".join(rows) + "\n")
+    source = HumanML3DFolder(motions)
+    ids = ["walk", "jump", "wave", "sit"]
+    assert wmc.without_captions_of(source, ids, ["humanml3d", "kitml"]) == ["jump", "sit"]
+    assert wmc.without_captions_of(source, ids, ["motion"]) == ["walk", "wave", "sit"]
+    (motions / "captions.tsv").unlink()
+    with pytest.raises(ValueError, match="captions.tsv not found"):
+        wmc.without_captions_of(source, ids, ["humanml3d"])
+
+
+@pytest.mark.blender
+def test_wmc_from_a_folder_of_mocap_files_imports_then_captions_into_train(tmp_path):
+    pytest.importorskip("bpy")
+    import shutil
+    from pathlib import Path
+
+    cmu = Path(__file__).resolve().parent.parent / "data" / "mocap" / "cmu"
+    mocap = tmp_path / "mocap"
+    mocap.mkdir()
+    for name in ("bvh_max/131_01.bvh.xz", "bvh_daz/16_02.bvh.xz"):  # long enough for a window (>= 2 s)
+        shutil.copy(cmu / name, mocap)
+    captioner = tiny_model().save_pretrained(tmp_path / "captioner")
+    evaluator = _tiny_evaluator(tmp_path / "evaluator")
+    p = argparse.ArgumentParser()
+    wmc.add_arguments(p)
+    out = tmp_path / "auto"
+    argv = ["--motions", str(mocap), "--captioner", str(captioner), "--evaluator", str(evaluator), "--out", str(out),
+            "--threshold", "1e9", "--size", "32", "--per-clip", "1", "--no-progress", "--out-split", "train",
+            "--licence", "CMU (no restriction)", "--commercial"]
+    assert wmc.run(p.parse_args(argv)) == 0
+    work = tmp_path / "auto.work"
+    imported = HumanML3DFolder(work / "motions")
+    auto = HumanML3DFolder(out)
+    assert auto.info.caption_kind == "automatic" and auto.info.licence == "CMU (no restriction)"
+    assert auto.info.commercial_use
+    names = {c.rsplit("_", 1)[0].lstrip("M") for c in auto.ids("train")}
+    assert names == {"131_01", "16_02"}
+    assert not auto.has_split("test") or not auto.ids("test")
+    rendered = {d.name for d in (work / "frames").iterdir() if d.is_dir()}
+    assert rendered == set((work / "clips.txt").read_text().split()) == set(_all_ids(imported))
+
+
+def test_wmc_refuses_a_folder_without_motions(tmp_path):
+    p = argparse.ArgumentParser()
+    wmc.add_arguments(p)
+    (tmp_path / "empty").mkdir()
+    argv = ["--motions", str(tmp_path / "empty"), "--captioner", "c", "--evaluator", "e", "--out",
+            str(tmp_path / "auto"), "--threshold", "1"]
+    with pytest.raises(ValueError, match="neither a HumanML3D-layout dataset nor a folder with mocap files"):
+        wmc._motions_dataset(p.parse_args(argv), tmp_path / "work")
+
+
+def _all_ids(folder):
+    return [c for s in ("train", "val", "test") if folder.has_split(s) for c in folder.ids(s)]

@@ -146,3 +146,29 @@ def test_sigkill_loses_nothing_beyond_the_last_checkpoint(tmp_path):
     assert states_equal(a, b) == []
     steps = [json.loads(line)["step"] for line in (tmp_path / "killed" / "metrics.jsonl").read_text().splitlines()]
     assert steps == list(range(1, 31))
+
+
+class _TwoGroups(torch.nn.Module):
+    """Two parameters; the second asks for a tenth of the learning rate."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.fast = torch.nn.Parameter(torch.zeros(4))
+        self.slow = torch.nn.Parameter(torch.zeros(4))
+
+    def optimizer_param_groups(self) -> list[dict]:
+        return [{"params": [self.fast]}, {"params": [self.slow], "lr_scale": 0.1}]
+
+
+def test_parameter_groups_scale_the_learning_rate(tmp_path):
+    model = _TwoGroups()
+
+    def loss_fn(m, _batch):
+        loss = m.fast.sum() + m.slow.sum()
+        return loss, {"loss": loss.detach()}
+
+    cfg = loop_config(total_steps=1, lr=1e-2, warmup_steps=0, weight_decay=0.0, grad_clip=0.0)
+    fit(model, loss_fn, lambda step: None, cfg, tmp_path / "run")
+    # AdamW's first step moves every element by lr (gradient / its own magnitude)
+    torch.testing.assert_close(model.fast.detach(), torch.full((4,), -1e-2), rtol=1e-3, atol=0)
+    torch.testing.assert_close(model.slow.detach(), torch.full((4,), -1e-3), rtol=1e-3, atol=0)
