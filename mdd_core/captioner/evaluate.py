@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -209,11 +208,11 @@ def leave_one_out(generated: Sequence[Sequence[str]], references: Sequence[Seque
     """The references' ceiling (each against the others) and the generated captions against the same
     leave-one-out sets, on the clips with >= 2 references; (None, None) when there is no such clip."""
     ceiling_h, ceiling_r, matched_h, matched_r = [], [], [], []
-    clips = 0
+    clips = used = 0
     for gen, refs in zip(generated, references, strict=True):
         if len(refs) < 2:
             continue
-        clips += 1
+        clips, used = clips + 1, used + len(refs)
         for i, ref in enumerate(refs):
             others = [r for j, r in enumerate(refs) if j != i]
             ceiling_h.append([ref])
@@ -223,7 +222,8 @@ def leave_one_out(generated: Sequence[Sequence[str]], references: Sequence[Seque
     if not clips:
         return None, None
     ceiling, matched = text_scores(ceiling_h, ceiling_r), text_scores(matched_h, matched_r)
-    ceiling["clips"] = matched["clips"] = clips
+    for scores in (ceiling, matched):  # counted per clip, not per held-out set
+        scores["clips"], scores["references"] = clips, used
     return ceiling, matched
 
 
@@ -348,11 +348,11 @@ def markdown_table(report: dict[str, Any]) -> str:
     counts, text, ev = report["counts"], report["text"], report["evaluator"]
     ceiling = text["reference_leave_one_out"] or {}
     ev_rows = ev["rows"] if ev else {}
-    ref_name = "Human captions" if report["references"] == "human" else "Reference captions (all origins)"
+    ref_name = "Human captions" if report["references"] == "human" else "All references"
     lines = ["| Captions | BLEU-4 ↑ | ROUGE-L ↑ | R@1 ↑ | R@2 ↑ | R@3 ↑ | MM-Dist ↓ | Clips (text / evaluator) |",
              "|---|---:|---:|---:|---:|---:|---:|---:|"]
     ev_clips = str(ev["clips"]) if ev else "-"
-    for name, key, txt in ((f"{ref_name} (leave-one-out)", "reference", ceiling),
+    for name, key, txt in ((f"{ref_name} (BLEU, ROUGE-L: leave-one-out)", "reference", ceiling),
                            ("Generated captions", "generated", text["generated"])):
         m = ev_rows.get(key, {})
         cells = [_num(txt.get("bleu4"), 2), _num(txt.get("rouge_l"), 3),
@@ -445,7 +445,7 @@ def run(args: argparse.Namespace) -> int:
     report["captions_file"] = str(args.captions.resolve())
     print(markdown_table(report), end="")
     if args.out is not None:
-        print(f"caption-eval: wrote {write_report(args.out, report)}", file=sys.stderr)
+        print(f"caption-eval: wrote {write_report(args.out, report)}")
     return 0
 
 
