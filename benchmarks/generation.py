@@ -12,6 +12,15 @@ Cases (random weights: compute does not depend on training), median of ``--repea
 * ``default pipeline, N steps``: the whole call (text encoder, sampling, VQ decoding, joints) for
   4 samples x 196 frames with guidance, N = 100 and 20. Targets: <= 1.5 s and <= 0.3 s on 2 cores.
 
+``--ab REV`` compares the sampling code of this working tree with revision ``REV`` (e.g. ``HEAD``) in
+one process: the shipped model, 4 samples x 196 frames with guidance at 100 and 20 steps, the two
+versions alternating ``--rounds`` times (A B A B ...), median ratio new / old per step count; then
+checks that both give the same tokens for several seeds and prompts. The old files
+(``mdd_core/diffusion/{schedule,sampling,denoiser}.py``, ``mdd_core/pipeline.py``) are read with
+``git show`` and imported under other module names; nothing in the repository changes.
+``--ab REV --parts`` times each changed function instead (posterior, step, x0 log-softmax, guidance,
+one denoiser forward) on inputs captured from one real generation, and checks each gives the same output.
+
 ``--matrix`` adds the latency grid of issue 9: 1, 4 and 16 samples of 196 frames at 100, 50, 20
 and 10 steps for the configurations in ``--configs`` (default, paper), each as a ratio to the
 100-step run of the same configuration and sample count measured in the same process; and the
@@ -25,10 +34,14 @@ everything down (PERF.md); the ratios are what compare across runs.
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib.util
 import os
 import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,8 +50,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mdd_core.diffusion.denoiser import Denoiser, DenoiserConfig  # noqa: E402
+from mdd_core.diffusion.sampling import guide  # noqa: E402
 from mdd_core.diffusion.schedule import MaskReplaceSchedule  # noqa: E402
-from mdd_core.pipeline import MDDPipeline  # noqa: E402
+from mdd_core.pipeline import DEFAULT_MODEL_DIR, MDDPipeline  # noqa: E402
 from mdd_core.text.hsa import HSAConfig, HSATextEncoder  # noqa: E402
 from mdd_core.vq.model import VQVAE, VQVAEConfig  # noqa: E402
 
@@ -132,6 +146,159 @@ def latency_matrix(configs: list[str], device: torch.device, repeats: int, sampl
                 print(f"{samples:7d} {steps:5d} {seconds:9.3f} {seconds / base:11.2f}  {peak_memory_mb(device)}")
 
 
+# Files whose old versions ``--ab`` imports, under ``mdd_ab_old.<name>``, and the modules they replace.
+AB_FILES = {
+    "schedule": ("mdd_core/diffusion/schedule.py", "mdd_core.diffusion.schedule"),
+    "denoiser": ("mdd_core/diffusion/denoiser.py", "mdd_core.diffusion.denoiser"),
+    "sampling": ("mdd_core/diffusion/sampling.py", "mdd_core.diffusion.sampling"),
+    "pipeline": ("mdd_core/pipeline.py", "mdd_core.pipeline"),
+}
+REPO = Path(__file__).resolve().parent.parent
+
+
+def load_revision(rev: str) -> dict:
+    """Modules of revision ``rev`` by short name (schedule, denoiser, sampling, pipeline), imported from
+    ``git show`` output (read only) under ``mdd_ab_old.*``."""
+    folder = Path(tempfile.mkdtemp(prefix="mdd_ab_"))
+    modules = {}
+    for name, (path, _) in AB_FILES.items():  # dependency order: each imports only earlier ones
+        try:
+            text = subprocess.run(["git", "show", f"{rev}:{path}"], cwd=REPO, check=True, capture_output=True,
+                                  text=True).stdout
+        except subprocess.CalledProcessError as exc:
+            raise SystemExit(f"--ab {rev}: cannot read {path} at that revision: {exc.stderr.strip()}") from None
+        for other, (_, other_dotted) in AB_FILES.items():
+            text = text.replace(f"from {other_dotted} import", f"from mdd_ab_old.{other} import")
+        file = folder / f"{name}.py"
+        file.write_text(text)
+        spec = importlib.util.spec_from_file_location(f"mdd_ab_old.{name}", file)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[f"mdd_ab_old.{name}"] = module
+        spec.loader.exec_module(module)
+        modules[name] = module
+    return modules
+
+
+def compare_revision(rev: str, rounds: int, seeds: int) -> None:
+    """Time this tree against ``rev`` alternately in one process and check they draw the same tokens."""
+    old_module = load_revision(rev)["pipeline"]
+    new, old = MDDPipeline.from_pretrained(), old_module.MDDPipeline.from_pretrained(DEFAULT_MODEL_DIR)
+    for pipe in (new, old):
+        pipe.set_progress_bar_config(disable=True)
+    prompt = "a person walks forward and waves with the right hand"
+    print(f"\nA/B: this working tree (new) against {rev} (old), shipped model, 4 x 196 frames, guided, "
+          f"{rounds} alternating rounds")
+    print(f"{'steps':>5s} {'old s':>8s} {'new s':>8s} {'new / old':>9s} {'per-round ratios'}")
+    for steps in (100, 20):
+        def call(pipe, steps=steps):
+            return pipe(prompt, length=196, samples=4, scale=2.5, steps=steps, seed=0)
+        call(new), call(old)  # warm-up
+        times = {"old": [], "new": []}
+        for r in range(rounds):
+            order = (("old", old), ("new", new)) if r % 2 == 0 else (("new", new), ("old", old))
+            for label, pipe in order:
+                t0 = time.perf_counter()
+                call(pipe)
+                times[label].append(time.perf_counter() - t0)
+        ratios = [n / o for n, o in zip(times["new"], times["old"], strict=True)]
+        print(f"{steps:5d} {statistics.median(times['old']):8.3f} {statistics.median(times['new']):8.3f} "
+              f"{statistics.median(ratios):9.3f} {' '.join(f'{x:.2f}' for x in ratios)}")
+    cases = [(p, steps, seed, scale, guidance)
+             for seed in range(seeds) for steps in (100, 20, 7)
+             for p, scale, guidance in (("a person walks forward", 2.5, "probability"),
+                                        ("someone jumps and spins", 4.0, "log"),
+                                        ("a man waves", 0.0, "probability"))]
+    # Two prompts of different lengths: PAD in the batch, so the self-attention mask is used too.
+    cases += [(["a person walks forward", "a man waves"], steps, seed, 2.5, "probability")
+              for seed in range(seeds) for steps in (100, 20)]
+    same = 0
+    for p, steps, seed, scale, guidance in cases:
+        length = [196, 120] if isinstance(p, list) else 196 if seed % 2 == 0 else 120
+        kwargs = dict(length=length, samples=3, scale=scale, steps=steps, seed=seed, guidance=guidance)
+        a, b = new(p, **kwargs), old(p, **kwargs)
+        equal = torch.equal(a.tokens, b.tokens)
+        same += equal
+        if not equal:
+            print(f"  tokens differ: {p!r} {kwargs}: {(a.tokens != b.tokens).float().mean():.1%} of positions")
+    print(f"same tokens in {same} of {len(cases)} generations (seeds 0..{seeds - 1}, 100/20/7 steps, "
+          "probability/log/no guidance, 196/120 frames, and two prompts of 196 + 120 frames)")
+
+
+def compare_parts(rev: str, repeats: int) -> None:
+    """Each changed function of this tree against ``rev`` on inputs captured from one real generation
+    (shipped model, 4 x 196 frames, guided, 100 steps): time per call (median), ratio, equality."""
+    old_modules = load_revision(rev)
+    new, old = MDDPipeline.from_pretrained(), old_modules["pipeline"].MDDPipeline.from_pretrained(DEFAULT_MODEL_DIR)
+    captured: list[tuple] = []
+    step = new.schedule.step
+
+    def capture(log_p, t, x_t, **kwargs):
+        out = step(log_p, t, x_t, **kwargs)
+        captured.append((log_p.clone(), int(t), x_t.clone(), out.prev_timestep))
+        return out
+
+    new.schedule.step = capture
+    new.set_progress_bar_config(disable=True)
+    with torch.inference_mode():
+        new("a person walks forward and waves with the right hand", length=196, samples=4, scale=2.5, steps=100,
+            seed=0)
+    del new.schedule.step
+    cases = captured[::20]  # t = 99, 79, ..., 19
+    gen = torch.Generator().manual_seed(0)
+    # Text as guided sampling sees it: 4 prompts of 13 tokens, then 4 null conditions (1 token, padded).
+    mask = torch.arange(13).expand(8, 13) < torch.tensor([13] * 4 + [1] * 4)[:, None]
+    cond = torch.randn(8, 13, new.denoiser.config.condition_dim, generator=gen)
+
+    def per_call(fn) -> float:
+        fn()
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times) * 1e6
+
+    rows = []
+    with torch.inference_mode():
+        for name, run in (
+            ("q_posterior", lambda sch, lp, t, x, prev: sch.q_posterior(lp, x, t, prev)),
+            ("step (posterior + Gumbel draw)",
+             lambda sch, lp, t, x, prev: sch.step(lp, t, x, prev_t=prev,
+                                                  generator=torch.Generator().manual_seed(t)).prev_sample),
+        ):
+            t_new = t_old = 0.0
+            same = True
+            for case in cases:
+                new_call, old_call = functools.partial(run, new.schedule, *case), functools.partial(run, old.schedule,
+                                                                                                   *case)
+                t_new += per_call(new_call)
+                t_old += per_call(old_call)
+                same &= torch.equal(new_call(), old_call())
+            rows.append((name, t_old / len(cases), t_new / len(cases), same))
+        # x0 log-softmax and guidance on the denoiser's own output layout (a transposed (B, N, K) tensor)
+        logits = torch.randn(8, 49, new.denoiser.config.num_codes, generator=gen).mul_(4).transpose(1, 2)
+        rows.append(("predict_log_x0", per_call(lambda: old.schedule.predict_log_x0(logits)),
+                     per_call(lambda: new.schedule.predict_log_x0(logits)),
+                     torch.equal(old.schedule.predict_log_x0(logits), new.schedule.predict_log_x0(logits))))
+        lp = new.schedule.predict_log_x0(logits)
+        old_guide, new_guide = old_modules["sampling"].guide, guide
+        rows.append(("guide (probability)", per_call(lambda: old_guide(lp[:4], lp[4:], 2.5)),
+                     per_call(lambda: new_guide(lp[:4], lp[4:], 2.5)),
+                     torch.equal(old_guide(lp[:4], lp[4:], 2.5), new_guide(lp[:4], lp[4:], 2.5))))
+        x = torch.cat([cases[2][2], cases[2][2]])
+        t = torch.full((8,), cases[2][1])
+        new_text = new.denoiser.precompute_text(cond, mask)
+        old_cache = old.denoiser.precompute_text(cond, mask)
+        rows.append(("denoiser forward (batch 8 x 49, padded text)",
+                     per_call(lambda: old.denoiser(x, t, text=old_cache)),
+                     per_call(lambda: new.denoiser(x, t, text=new_text)),
+                     torch.equal(old.denoiser(x, t, text=old_cache), new.denoiser(x, t, text=new_text))))
+    print(f"\nA/B per function: this tree against {rev}, inputs from one real generation, median of {repeats}")
+    print(f"{'function':46s} {'old us':>9s} {'new us':>9s} {'new / old':>9s}  same output")
+    for name, t_old, t_new, same in rows:
+        print(f"{name:46s} {t_old:9.0f} {t_new:9.0f} {t_new / t_old:9.2f}  {'yes' if same else 'NO'}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=2)
@@ -141,9 +308,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--matrix", action="store_true", help="also the 1/4/16 samples x 100/50/20/10 steps grid")
     p.add_argument("--configs", default="default", help="configurations of the grid: default, paper (comma list)")
     p.add_argument("--samples", default="1,4,16", help="sample counts of the grid (default: 1,4,16)")
+    p.add_argument("--ab", metavar="REV", help="only compare this tree's sampling code with git revision REV")
+    p.add_argument("--rounds", type=int, default=5, help="alternating A/B rounds of --ab")
+    p.add_argument("--parts", action="store_true", help="with --ab: time each changed function instead")
+    p.add_argument("--seeds", type=int, default=3, help="seeds whose tokens --ab compares")
     args = p.parse_args(argv)
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
+    if args.ab and args.parts:
+        compare_parts(args.ab, max(args.repeats, 20))
+        return 0
+    if args.ab:
+        compare_revision(args.ab, args.rounds, args.seeds)
+        return 0
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {args.threads} threads"
     print(f"generation benchmark: {name}, torch {torch.__version__}, load average {load:.2f} "

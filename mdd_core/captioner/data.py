@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F  # noqa: N812 - the usual name
 
 from mdd_core.data.humanml3d import HumanML3DFolder
 from mdd_core.errors import DatasetError
@@ -105,3 +106,24 @@ class CaptionPairs:
         clips = [self.pairs[int(i)][0] for i in indices]
         texts = [self.captions[c][k] for c, k in (self.pairs[int(i)] for i in indices)]
         return normalise(self.frames[clips], mean, std), texts
+
+
+def augment_frames(frames: torch.Tensor, generator: torch.Generator, *, min_scale: float = 0.8,
+                   max_shift: float = 0.1) -> torch.Tensor:
+    """Random zoom and shift of whole clips (B, F, 3, S, S), the same for every frame of a clip.
+
+    The renders put the camera at one fixed distance and direction; zooming and shifting the view
+    keeps the motion (and its left/right, which a flip would swap) while the vision encoder sees
+    framings it cannot memorise. ``generator`` makes a step's augmentation a function of the step.
+    """
+    b, f, c, s, _ = frames.shape
+    scale = min_scale + (1.0 - min_scale) * torch.rand(b, generator=generator)
+    shift = (torch.rand(b, 2, generator=generator) * 2 - 1) * max_shift
+    theta = torch.zeros(b, 2, 3)
+    theta[:, 0, 0] = theta[:, 1, 1] = scale
+    theta[:, :, 2] = shift
+    grid = F.affine_grid(theta.repeat_interleave(f, dim=0), [b * f, c, s, s], align_corners=False)
+    out = F.grid_sample(frames.reshape(b * f, c, s, s), grid, mode="bilinear",
+                                      padding_mode="border", align_corners=False)
+    return out.view(b, f, c, s, s)
+

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mdd_core.captioner.data import CaptionPairs
+from mdd_core.captioner.data import CaptionPairs, augment_frames
 from mdd_core.captioner.model import (
     CaptionerConfig,
     MotionCaptioner,
@@ -62,6 +62,7 @@ class CaptionTrainOptions(ConfigBase):
     grad_clip: float = 1.0
     val_every: int = 250
     select: str = "last"  # "val_loss": OUT/captioner is the weights of the lowest validation loss
+    augment: bool = False  # random zoom/shift of each training clip's frames (data.augment_frames)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -142,6 +143,9 @@ def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool 
         def get_batch(step: int) -> tuple[torch.Tensor, list[str]]:
             idx = shard(sampler.indices(step), info.rank, info.world_size)
             frames, texts = train.batch(idx, c.image_mean, c.image_std)
+            if opts.augment:  # seeded by the step and rank: resume stays exact
+                frames = augment_frames(frames, torch.Generator().manual_seed(opts.seed * 1_000_003 + step * 64
+                                                                              + info.rank))
             return frames.to(info.device), texts
 
         def loss_fn(m: torch.nn.Module, batch: tuple[torch.Tensor, list[str]]):  # noqa: ANN202
@@ -236,6 +240,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--grad-clip", type=float, default=d.grad_clip)
     p.add_argument("--val-every", type=int, default=d.val_every)
+    p.add_argument("--augment", action="store_true", help="random zoom and shift of the training frames")
     p.add_argument("--select", choices=("last", "val_loss"), default=d.select,
                    help="OUT/captioner: the last weights or those of the lowest validation loss")
     p.add_argument("--seed", type=int, default=d.seed)
@@ -251,7 +256,8 @@ def options_from_args(args: argparse.Namespace) -> CaptionTrainOptions:
     return CaptionTrainOptions(
         frames=resolved(args.frames), dataset=resolved(args.dataset), preset=args.preset, blip2=resolved(args.blip2),
         num_frames=args.num_frames, image_size=args.image_size, width=args.width, layers=args.layers,
-        steps=args.steps, batch_size=args.batch_size, select=args.select, lr=args.lr, warmup_steps=args.warmup_steps,
+        steps=args.steps, batch_size=args.batch_size, select=args.select, augment=args.augment,
+        lr=args.lr, warmup_steps=args.warmup_steps,
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, val_every=args.val_every, seed=args.seed,
     )  # fmt: skip
 

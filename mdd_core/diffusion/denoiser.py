@@ -66,6 +66,11 @@ def gelu2(x: torch.Tensor) -> torch.Tensor:
     return F.silu(1.702 * x) / 1.702
 
 
+def _gelu2_(x: torch.Tensor) -> torch.Tensor:
+    """``gelu2`` in place on ``x`` (the same values; for inference, where nothing else holds ``x``)."""
+    return F.silu(x.mul_(1.702), inplace=True).div_(1.702)
+
+
 class AdaLayerNorm(nn.Module):
     """LayerNorm without affine, then (1 + scale) * x + shift from a learned timestep embedding."""
 
@@ -80,9 +85,12 @@ class AdaLayerNorm(nn.Module):
         return torch.addcmul(shift, self.norm(x), 1 + scale)
 
 
-def _key_mask(mask: torch.Tensor) -> torch.Tensor | None:
-    """(B, L) bool -> the (B, 1, 1, L) mask scaled_dot_product_attention takes; None when all keys count."""
-    return None if bool(mask.all()) else mask[:, None, None, :]
+def _key_mask(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """(B, L) bool -> the additive (B, 1, 1, L) mask (0 or -inf) scaled_dot_product_attention takes.
+
+    SDPA turns a bool mask into exactly this on every call; built once, every layer and step reuses it."""
+    additive = torch.zeros(mask.shape, dtype=dtype, device=mask.device).masked_fill_(~mask, float("-inf"))
+    return additive[:, None, None, :]
 
 
 class SelfAttention(nn.Module):
@@ -142,9 +150,14 @@ class Block(nn.Module):
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, self_mask: torch.Tensor | None,
                 text_kv: tuple[torch.Tensor, torch.Tensor], text_mask: torch.Tensor | None) -> torch.Tensor:
-        x = x + self.self_attention(self.norm_self(x, t), self_mask)
-        x = x + self.cross_attention(self.norm_cross(x, t), text_kv, text_mask)
-        return x + self.mlp_out(gelu2(self.mlp_in(self.norm_mlp(x))))
+        if torch.is_grad_enabled():
+            x = x + self.self_attention(self.norm_self(x, t), self_mask)
+            x = x + self.cross_attention(self.norm_cross(x, t), text_kv, text_mask)
+            return x + self.mlp_out(gelu2(self.mlp_in(self.norm_mlp(x))))
+        # Without autograd the same sums accumulate in place (x is the previous block's fresh output).
+        x = x.add_(self.self_attention(self.norm_self(x, t), self_mask))
+        x = x.add_(self.cross_attention(self.norm_cross(x, t), text_kv, text_mask))
+        return x.add_(self.mlp_out(_gelu2_(self.mlp_in(self.norm_mlp(x)))))
 
 
 @dataclass
@@ -153,6 +166,7 @@ class TextCache:
 
     keys_values: list[tuple[torch.Tensor, torch.Tensor]]
     mask: torch.Tensor  # (B, L) bool
+    attn_mask: torch.Tensor | None = None  # the additive (B, 1, 1, L) mask; None when every token counts
 
 
 class Denoiser(nn.Module):
@@ -200,7 +214,8 @@ class Denoiser(nn.Module):
         if not bool(condition_mask.any(dim=1).all()):
             raise ValueError("every condition needs at least one valid token (use the null condition for none)")
         kvs = [block.cross_attention.keys_values(condition) for block in self.blocks]
-        return TextCache(keys_values=kvs, mask=condition_mask)
+        attn_mask = None if bool(condition_mask.all()) else _key_mask(condition_mask, kvs[0][0].dtype)
+        return TextCache(keys_values=kvs, mask=condition_mask, attn_mask=attn_mask)
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, condition: torch.Tensor | None = None,
                 condition_mask: torch.Tensor | None = None, *, text: TextCache | None = None) -> torch.Tensor:
@@ -208,8 +223,10 @@ class Denoiser(nn.Module):
         b, n = x_t.shape
         if n > self.config.max_positions:
             raise ValueError(f"x_t has {n} positions, the denoiser takes at most {self.config.max_positions}")
-        if x_t.numel() and (int(x_t.min()) < 0 or int(x_t.max()) > self.pad_id):
-            raise ValueError(f"x_t holds ids outside 0..{self.pad_id}")
+        if x_t.numel():
+            low, high = torch.aminmax(x_t)
+            if int(low) < 0 or int(high) > self.pad_id:
+                raise ValueError(f"x_t holds ids outside 0..{self.pad_id}")
         t = torch.as_tensor(t, device=x_t.device, dtype=torch.long)
         if t.ndim == 0:
             t = t.expand(b)
@@ -218,11 +235,15 @@ class Denoiser(nn.Module):
                 raise ValueError("give a condition (or a text cache from precompute_text)")
             text = self.precompute_text(condition, condition_mask)
         valid = x_t != self.pad_id
-        if not bool(valid.any(dim=1).all()):
+        all_valid = n > 0 and bool(valid.all())
+        if not all_valid and not bool(valid.any(dim=1).all()):
             raise ValueError("every sequence needs at least one non-PAD position")
         positions = torch.arange(n, device=x_t.device)
         x = self.token_embedding(x_t) + self.position_embedding(positions) + self.position_offset.weight
-        self_mask, text_mask = _key_mask(valid), _key_mask(text.mask)
+        self_mask = None if all_valid else _key_mask(valid, x.dtype)
+        text_mask = text.attn_mask
+        if text_mask is None and not bool(text.mask.all()):  # a cache built by hand, without its mask
+            text_mask = _key_mask(text.mask, x.dtype)
         for block, kv in zip(self.blocks, text.keys_values, strict=True):
             x = block(x, t, self_mask, kv, text_mask)
         return self.head(self.head_norm(x)).transpose(1, 2)

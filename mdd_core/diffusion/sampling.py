@@ -33,9 +33,14 @@ def guide(log_p_cond: torch.Tensor, log_p_uncond: torch.Tensor, scale: float, ru
     if scale < 0:
         raise ValueError(f"guidance scale must be >= 0, got {scale}")
     if rule == "probability":
-        p = ((1 + scale) * log_p_cond.exp() - scale * log_p_uncond.exp()).clamp(min=0.0)
-        p = p / p.sum(dim=1, keepdim=True)  # the positive part sums to >= 1, never 0
-        return torch.log(p.clamp(min=1e-30)).clamp(LOG_CLAMP, 0.0)
+        if torch.is_grad_enabled() and (log_p_cond.requires_grad or log_p_uncond.requires_grad):
+            p = ((1 + scale) * log_p_cond.exp() - scale * log_p_uncond.exp()).clamp(min=0.0)
+            p = p / p.sum(dim=1, keepdim=True)  # the positive part sums to >= 1, never 0
+            return torch.log(p.clamp(min=1e-30)).clamp(LOG_CLAMP, 0.0)
+        # The same arithmetic in place on the two fresh exp tensors (sampling: no autograd).
+        p = log_p_cond.exp().mul_(1 + scale).sub_(log_p_uncond.exp().mul_(scale)).clamp_(min=0.0)
+        p = p.div_(p.sum(dim=1, keepdim=True))
+        return p.clamp_(min=1e-30).log_().clamp_(LOG_CLAMP, 0.0)
     if rule == "log":
         logits = log_p_uncond + (1 + scale) * (log_p_cond - log_p_uncond)
         return torch.log_softmax(logits, dim=1).clamp(LOG_CLAMP, 0.0)

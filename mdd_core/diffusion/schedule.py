@@ -79,13 +79,14 @@ def gumbel_noise(shape: torch.Size | tuple[int, ...], *, generator: torch.Genera
     """Gumbel(0, 1) noise drawn with ``generator`` (on the generator's device, then moved)."""
     source_device = generator.device if generator is not None else device
     u = torch.rand(shape, generator=generator, device=source_device, dtype=dtype).to(device)
-    return -torch.log(-torch.log(u + 1e-30) + 1e-30)
+    # -log(-log(u + 1e-30) + 1e-30), in place on the fresh draw (the same values, no temporaries)
+    return u.add_(1e-30).log_().neg_().add_(1e-30).log_().neg_()
 
 
 def gumbel_max(log_probs: torch.Tensor, *, generator: torch.Generator | None = None, dim: int = 1) -> torch.Tensor:
     """Draw one class per position from (unnormalised) log-probabilities along ``dim``."""
     noise = gumbel_noise(log_probs.shape, generator=generator, device=log_probs.device, dtype=log_probs.dtype)
-    return (log_probs + noise).argmax(dim=dim)
+    return noise.add_(log_probs).argmax(dim=dim)  # float addition commutes: log_probs + noise, bit for bit
 
 
 def categorical_kl(log_p: torch.Tensor, log_q: torch.Tensor, dim: int = 1) -> torch.Tensor:
@@ -177,7 +178,7 @@ class MaskReplaceSchedule:
         self._keep = torch.from_numpy(np.concatenate(([1.0], keep)))
         self._mask = torch.from_numpy(np.concatenate(([0.0], mask)))
         self._check_transitions()
-        self._tables: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, ...]] = {}
+        self._tables: dict[tuple[torch.device, torch.dtype], torch.Tensor] = {}
 
         # VQ-Diffusion's named tables (float32, from float64), for inspection and comparison.
         steps = torch.arange(t_max)
@@ -222,8 +223,8 @@ class MaskReplaceSchedule:
 
     # -- coefficient tables ---------------------------------------------------
 
-    def _table(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
-        """(T+1, T+1) tables of log alpha, beta, gamma, alpha + beta for spans s -> t, indexed [s + 1, t + 1]."""
+    def _table(self, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+        """(4, T+1, T+1): log alpha, beta, gamma, alpha + beta for spans s -> t, indexed [:, s + 1, t + 1]."""
         key = (torch.device(device), dtype)
         if key not in self._tables:
             keep, mask = self._keep, self._mask
@@ -231,9 +232,10 @@ class MaskReplaceSchedule:
             one_minus_gamma = (1 - mask[None, :]) / (1 - mask[:, None])
             gamma = 1 - one_minus_gamma
             beta = ((one_minus_gamma - alpha) / self.num_codes).clamp(min=0.0)
-            # Only s <= t is meaningful; the lower triangle (s > t) is never read.
-            tables = tuple(_safe_log(x).to(device=device, dtype=dtype) for x in (alpha, beta, gamma, alpha + beta))
-            self._tables[key] = tables
+            # Only s <= t is meaningful; the lower triangle (s > t) is never read. One stacked
+            # tensor, so that a posterior reads all four coefficients of a span in one lookup.
+            tables = torch.stack([_safe_log(x) for x in (alpha, beta, gamma, alpha + beta)])
+            self._tables[key] = tables.to(device=device, dtype=dtype)
         return self._tables[key]
 
     def log_coefficients(self, s: torch.Tensor | int, t: torch.Tensor | int, *, dtype: torch.dtype = torch.float32,
@@ -243,8 +245,8 @@ class MaskReplaceSchedule:
         t = torch.as_tensor(t, device=device)
         if (s < -1).any() or (t > self.num_timesteps - 1).any() or (s > t).any():
             raise ValueError(f"need -1 <= s <= t <= {self.num_timesteps - 1}, got s={s.tolist()} t={t.tolist()}")
-        la, lb, lg, _ = self._table(s.device, dtype)
-        return la[s + 1, t + 1], lb[s + 1, t + 1], lg[s + 1, t + 1]
+        la, lb, lg = self._table(s.device, dtype)[:3, s + 1, t + 1]
+        return la, lb, lg
 
     def transition_matrix(self, t: int, s: int | None = None) -> torch.Tensor:
         """Float64 (K+1, K+1) matrix Q[i, j] = q(x_t = i | x_s = j); ``s`` defaults to t - 1 (one step)."""
@@ -326,15 +328,23 @@ class MaskReplaceSchedule:
             raise ValueError(f"log_x0_hat must have {self.num_codes} code rows, got {k}")
         if x_t.shape != (b, n):
             raise ValueError(f"x_t must have shape {(b, n)}, got {tuple(x_t.shape)}")
-        device, dtype = log_x0_hat.device, log_x0_hat.dtype
+        device = log_x0_hat.device
         t = self._as_batch_timesteps(t, b, device, "t")
         s = t - 1 if prev_t is None else self._as_batch_timesteps(prev_t, b, device, "prev_t")
         if (s >= t).any() or (s < -1).any():
             raise ValueError(f"prev_t must satisfy -1 <= prev_t < t, got prev_t={s.tolist()} t={t.tolist()}")
         ids, _ = self._without_pad(x_t, "x_t")
+        if torch.is_grad_enabled() and log_x0_hat.requires_grad:
+            return self._q_posterior_autograd(log_x0_hat, ids, t, s)
+        return self._q_posterior_inplace(log_x0_hat, ids, t, s)
+
+    def _q_posterior_autograd(self, log_x0_hat: torch.Tensor, ids: torch.Tensor, t: torch.Tensor, s: torch.Tensor
+                              ) -> torch.Tensor:
+        """q_posterior written plainly (out of place, differentiable): the training path."""
+        k = self.num_codes
         is_mask = (ids == self.mask_id).unsqueeze(1)  # (B, 1, N)
-        hit = ids.unsqueeze(1) == torch.arange(k, device=device).view(1, k, 1)  # (B, K, N): x_t == j
-        tables = self._table(device, dtype)
+        hit = ids.unsqueeze(1) == torch.arange(k, device=ids.device).view(1, k, 1)  # (B, K, N): x_t == j
+        tables = self._table(log_x0_hat.device, log_x0_hat.dtype)
 
         def coefficients(a: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, ...]:
             return tuple(table[a + 1, z + 1].view(-1, 1, 1) for table in tables)
@@ -353,6 +363,45 @@ class MaskReplaceSchedule:
         # MASK at s: q(x_t | x_s = MASK) is 1 if x_t is MASK, else 0
         masked = torch.where(is_mask, lg + norm, torch.full_like(norm, LOG_ZERO))
         return torch.cat([codes, masked], dim=1).clamp(LOG_CLAMP, 0.0)
+
+    def _q_posterior_inplace(self, log_x0_hat: torch.Tensor, ids: torch.Tensor, t: torch.Tensor, s: torch.Tensor
+                             ) -> torch.Tensor:
+        """The same values as ``_q_posterior_autograd``, bit for bit, in fewer and in-place ops (sampling).
+
+        The likelihood tensors are never built: the (B, 1, N) value of all rows but x_t's is broadcast
+        and row x_t is patched with gather/scatter; the four tables are read in one lookup; the result
+        is written into its (B, K+1, N) tensor directly.
+        """
+        b, k, n = log_x0_hat.shape
+        device, dtype = log_x0_hat.device, log_x0_hat.dtype
+        is_mask = (ids == self.mask_id).unsqueeze(1)  # (B, 1, N)
+        # Row x_t of each column (any code row for MASK columns: there every row gets the same value).
+        hit = ids.clamp(max=k - 1).unsqueeze(1)  # (B, 1, N)
+        # Coefficients of the spans -1 -> t, s -> t and -1 -> s in one lookup: (4 tables, 3 spans, B, 1, 1).
+        rows = torch.cat([torch.zeros_like(t), s + 1, torch.zeros_like(s)])
+        cols = torch.cat([t + 1, t + 1, s + 1])
+        coef = self._table(device, dtype)[:, rows, cols].view(4, 3, b, 1, 1)
+        (_, _, la_0s), (lb_0t, lb_st, lb_0s), (lg_0t, lg_st, lg_0s), (lab_0t, lab_st, _) = coef
+
+        def add_likelihood(out: torch.Tensor, lb: torch.Tensor, lg: torch.Tensor, lab: torch.Tensor, sign: int
+                           ) -> torch.Tensor:
+            """out +/- log q(x_t | x_a = j): lb in every row but x_t's (lab), lg in MASK columns."""
+            at_hit = out.gather(1, hit).add_(torch.where(is_mask, lg, lab), alpha=sign)
+            return out.add_(torch.where(is_mask, lg, lb), alpha=sign).scatter_(1, hit, at_hit)
+
+        ratio = add_likelihood(log_x0_hat.clone(), lb_0t, lg_0t, lab_0t, -1)
+        norm = torch.logsumexp(ratio, dim=1, keepdim=True)
+        shifted = ratio.sub_(norm).add_(la_0s)
+        # Far below lb, logaddexp(x, lb) rounds to lb exactly, and float32 log1p is ~15x slower on the
+        # tiny exp(x - lb) there (denormal intermediates): raise such x to where the sum still rounds
+        # to lb. lb <= log(1/2), so exp(-margin) = eps / 64 stays far under half an ulp of lb.
+        margin = -math.log(torch.finfo(dtype).eps / 64)
+        shifted = torch.maximum(shifted, lb_0s - margin, out=shifted)
+        out = torch.empty(b, k + 1, n, device=device, dtype=dtype)
+        codes = torch.logaddexp(shifted, lb_0s, out=out[:, :k])
+        add_likelihood(codes, lb_st, lg_st, lab_st, 1).add_(norm)
+        torch.where(is_mask, lg_0s + norm, torch.full_like(norm, LOG_ZERO), out=out[:, k:])
+        return out.clamp_(LOG_CLAMP, 0.0)
 
     # -- sampling -------------------------------------------------------------
 
@@ -384,9 +433,8 @@ class MaskReplaceSchedule:
         """
         t = int(t)
         prev = self.previous_timestep(t) if prev_t is None else int(prev_t)
-        log_probs = self.q_posterior(log_p_x0, x_t, t, prev)
+        log_probs = self.q_posterior(log_p_x0, x_t, t, prev)  # a fresh tensor: ours to change
         if prev == -1:
-            log_probs = log_probs.clone()
             log_probs[:, self.mask_id] = -math.inf  # x_0 holds codes only
         sample = gumbel_max(log_probs, generator=generator)
         sample = torch.where(x_t == self.pad_id, x_t, sample)
@@ -396,7 +444,9 @@ class MaskReplaceSchedule:
 
     def predict_log_x0(self, logits: torch.Tensor) -> torch.Tensor:
         """Network logits (B, K, N) -> log p(x_0 | x_t): log_softmax in float64, clamped to [-70, 0] (R§4.3)."""
-        return F.log_softmax(logits.double(), dim=1).to(logits.dtype).clamp(LOG_CLAMP, 0.0)
+        # Cast straight into the contiguous layout log_softmax would copy a transposed input into.
+        log_p = F.log_softmax(logits.to(torch.float64, memory_format=torch.contiguous_format), dim=1).to(logits.dtype)
+        return log_p.clamp(LOG_CLAMP, 0.0) if log_p.requires_grad else log_p.clamp_(LOG_CLAMP, 0.0)
 
     def sample_timesteps(self, batch_size: int, *, generator: torch.Generator | None = None,
                          device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:

@@ -83,3 +83,17 @@ def test_select_val_loss_keeps_the_weights_of_the_best_validation(frames_dir, da
         torch.testing.assert_close(a, b, msg=name)
     with pytest.raises(ValueError, match="select"):
         _opts(frames_dir, dataset_dir, select="best")
+
+
+def test_augmentation_zooms_and_shifts_whole_clips_alike():
+    from mdd_core.captioner.data import augment_frames
+
+    still = torch.rand(1, 1, 3, 16, 16).expand(2, 3, 3, 16, 16).contiguous()  # every frame the same image
+    out = augment_frames(still, torch.Generator().manual_seed(0))
+    assert out.shape == still.shape
+    torch.testing.assert_close(out[:, 0], out[:, 2])  # one framing per clip, for all its frames
+    assert not torch.allclose(out[0], out[1])  # clips get their own
+    again = augment_frames(still, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(out, again)
+    identity = augment_frames(still, torch.Generator().manual_seed(0), min_scale=1.0, max_shift=0.0)
+    torch.testing.assert_close(identity, still, atol=1e-5, rtol=0)
