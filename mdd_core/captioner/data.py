@@ -31,14 +31,22 @@ def frame_files(folder: Path, num_frames: int) -> list[Path]:
     return files[:num_frames]
 
 
-def load_frames_uint8(folder: str | os.PathLike, num_frames: int, size: int) -> np.ndarray:
-    """(F, 3, size, size) uint8 frames of one rendered clip."""
+def load_frames_uint8(folder: str | os.PathLike, num_frames: int, size: int, crop: float = 1.0) -> np.ndarray:
+    """(F, 3, size, size) uint8 frames of one rendered clip: the central ``crop`` share of each
+    frame (the renderer's camera follows the pelvis, so the body is at the centre), resized."""
     from PIL import Image
 
+    if not 0.0 < crop <= 1.0:
+        raise ValueError(f"crop must be in (0, 1], got {crop}")
     out = np.empty((num_frames, 3, size, size), dtype=np.uint8)
     for k, path in enumerate(frame_files(Path(folder), num_frames)):
         with Image.open(path) as im:
             im = im.convert("RGB")
+            if crop < 1.0:
+                w, h = im.size
+                cw, ch = round(w * crop), round(h * crop)
+                left, top = (w - cw) // 2, (h - ch) // 2
+                im = im.crop((left, top, left + cw, top + ch))
             if im.size != (size, size):
                 im = im.resize((size, size), Image.Resampling.BICUBIC)
             out[k] = np.asarray(im).transpose(2, 0, 1)
@@ -80,7 +88,7 @@ class CaptionPairs:
 
     @classmethod
     def load(cls, frames_root: str | os.PathLike, dataset: HumanML3DFolder, split: str, num_frames: int,
-             size: int) -> CaptionPairs:
+             size: int, crop: float = 1.0) -> CaptionPairs:
         rendered = set(rendered_clips(frames_root, num_frames))
         ids, captions = [], []
         for clip_id in dataset.ids(split):
@@ -96,7 +104,7 @@ class CaptionPairs:
         if not ids:
             raise DatasetError(f"{frames_root}: no rendered clip of {dataset.root} split {split!r} has a whole-clip "
                                "caption")
-        frames = np.stack([load_frames_uint8(Path(frames_root) / c, num_frames, size) for c in ids])
+        frames = np.stack([load_frames_uint8(Path(frames_root) / c, num_frames, size, crop) for c in ids])
         pairs = [(i, k) for i, texts in enumerate(captions) for k in range(len(texts))]
         return cls(ids, frames, captions, pairs)
 

@@ -116,7 +116,7 @@ def caption_clips(model: MotionCaptioner, frames_root: str | os.PathLike, out: s
     with open(partial, "a", encoding="utf-8") as fh:
         for clip_id in tqdm([i for i in clip_ids if i not in done], desc="caption", unit="clip",
                             disable=not progress):
-            frames = normalise(load_frames_uint8(frames_root / clip_id, c.num_frames, c.image_size),
+            frames = normalise(load_frames_uint8(frames_root / clip_id, c.num_frames, c.image_size, c.crop),
                                c.image_mean, c.image_std)
             texts = sample_captions(model, frames, per_clip, seed=clip_seed(seed, clip_id), top_p=top_p,
                                     temperature=temperature, max_rounds=max_rounds)

@@ -53,6 +53,8 @@ class CaptionTrainOptions(ConfigBase):
     num_frames: int = 8
     image_size: int = 64  # tiny and minilm presets; the paper preset uses BLIP-2's 224
     width: int = 128  # tiny and minilm: vision encoder and Q-Former width (tiny: the language model's too)
+    patch_size: int = 16  # tiny and minilm: the vision encoder's patch size
+    crop: float = 1.0  # tiny and minilm: central share of each rendered frame (the body is at the centre)
     layers: int = 2  # tiny and minilm: layers of the vision encoder and Q-Former (tiny: the language model's too)
     steps: int = 3000
     batch_size: int = 16
@@ -63,6 +65,7 @@ class CaptionTrainOptions(ConfigBase):
     val_every: int = 250
     select: str = "last"  # "val_loss": OUT/captioner is the weights of the lowest validation loss
     augment: bool = False  # random zoom/shift of each training clip's frames (data.augment_frames)
+    itc_weight: float = 0.0  # tiny and minilm: weight of BLIP-2's contrastive loss on the Q-Former (0: off)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -97,10 +100,12 @@ def build_model(opts: CaptionTrainOptions, train: CaptionPairs | None, out: Path
     torch.manual_seed(opts.seed)
     if opts.preset == "paper":
         config = CaptionerConfig.paper(opts.blip2, num_frames=opts.num_frames)
+        config.crop, config.itc_weight = opts.crop, opts.itc_weight
         return MotionCaptioner(config, AutoTokenizer.from_pretrained(opts.blip2))
     if opts.preset == "minilm":
         config = CaptionerConfig.minilm(num_frames=opts.num_frames, image_size=opts.image_size, width=opts.width,
-                                        layers=opts.layers)
+                                        layers=opts.layers, patch_size=opts.patch_size, crop=opts.crop)
+        config.itc_weight = opts.itc_weight
         _, tokenizer = load_pretrained_language_side(config.pretrained_language_model, weights=False)
         return MotionCaptioner(config, tokenizer)
     tok_dir = out / "tokenizer"
@@ -112,7 +117,8 @@ def build_model(opts: CaptionTrainOptions, train: CaptionPairs | None, out: Path
         tokenizer = build_word_tokenizer([t for texts in train.captions for t in texts])
         tokenizer.save_pretrained(str(tok_dir))
     config = CaptionerConfig.tiny(len(tokenizer), num_frames=opts.num_frames, image_size=opts.image_size,
-                                  width=opts.width, layers=opts.layers)
+                                  width=opts.width, layers=opts.layers, patch_size=opts.patch_size, crop=opts.crop)
+    config.itc_weight = opts.itc_weight
     return MotionCaptioner(config, tokenizer)
 
 
@@ -129,9 +135,9 @@ def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool 
         size = opts.image_size
         if opts.preset == "paper":
             size = CaptionerConfig.paper(opts.blip2, num_frames=opts.num_frames).image_size
-        train = CaptionPairs.load(opts.frames, dataset, "train", opts.num_frames, size)
+        train = CaptionPairs.load(opts.frames, dataset, "train", opts.num_frames, size, opts.crop)
         try:
-            val = CaptionPairs.load(opts.frames, dataset, "val", opts.num_frames, size)
+            val = CaptionPairs.load(opts.frames, dataset, "val", opts.num_frames, size, opts.crop)
         except DatasetError:
             val = None
         model = build_model(opts, train, out)
@@ -149,8 +155,8 @@ def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool 
             return frames.to(info.device), texts
 
         def loss_fn(m: torch.nn.Module, batch: tuple[torch.Tensor, list[str]]):  # noqa: ANN202
-            loss = m(*batch)
-            return loss, {"loss": loss.detach()}
+            parts = m.training_losses(*batch)
+            return parts["total"], {("loss" if k == "total" else k): v.detach() for k, v in parts.items()}
 
         val_batches = []
         if val is not None:
@@ -232,6 +238,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num-frames", type=int, default=d.num_frames, help="frames per clip the model reads")
     p.add_argument("--image-size", type=int, default=d.image_size, help="tiny preset: frames resized to this")
     p.add_argument("--width", type=int, default=d.width, help="tiny preset: width of every part")
+    p.add_argument("--patch-size", type=int, default=d.patch_size, help="tiny/minilm: vision patch size")
+    p.add_argument("--crop", type=float, default=d.crop,
+                   help="central share of each rendered frame the model reads (default 1: all of it)")
     p.add_argument("--layers", type=int, default=d.layers, help="tiny preset: layers of every part")
     p.add_argument("--steps", type=int, default=d.steps)
     p.add_argument("--batch-size", type=int, default=d.batch_size)
@@ -240,6 +249,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--grad-clip", type=float, default=d.grad_clip)
     p.add_argument("--val-every", type=int, default=d.val_every)
+    p.add_argument("--itc-weight", type=float, default=d.itc_weight,
+                   help="weight of BLIP-2's image-text contrastive loss on the Q-Former queries (0: off)")
     p.add_argument("--augment", action="store_true", help="random zoom and shift of the training frames")
     p.add_argument("--select", choices=("last", "val_loss"), default=d.select,
                    help="OUT/captioner: the last weights or those of the lowest validation loss")
@@ -256,7 +267,9 @@ def options_from_args(args: argparse.Namespace) -> CaptionTrainOptions:
     return CaptionTrainOptions(
         frames=resolved(args.frames), dataset=resolved(args.dataset), preset=args.preset, blip2=resolved(args.blip2),
         num_frames=args.num_frames, image_size=args.image_size, width=args.width, layers=args.layers,
+        patch_size=args.patch_size, crop=args.crop,
         steps=args.steps, batch_size=args.batch_size, select=args.select, augment=args.augment,
+        itc_weight=args.itc_weight,
         lr=args.lr, warmup_steps=args.warmup_steps,
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, val_every=args.val_every, seed=args.seed,
     )  # fmt: skip

@@ -210,3 +210,33 @@ def test_minilm_preset_warm_starts_the_language_side_from_the_shipped_weights(tm
     torch.testing.assert_close(loaded.loss(frames, texts), model.eval().loss(frames, texts))
     drawn = loaded.sample(frames, 2, max_new_tokens=4, generator=torch.Generator().manual_seed(0))
     assert len(drawn) == 2 and all(len(row) == 2 for row in drawn)
+
+
+def test_contrastive_loss_trains_the_queries_and_treats_equal_captions_as_matches(tmp_path):
+    tok = build_word_tokenizer(["a person walks", "a person jumps", "a person waves"])
+    torch.manual_seed(0)
+    config = CaptionerConfig.tiny(len(tok), num_frames=2, image_size=32, width=32, layers=1, max_caption_tokens=12)
+    config.itc_weight = 0.5
+    model = MotionCaptioner(config, tok).eval()  # no dropout: the parts can be compared
+    frames = torch.randn(3, 2, 3, 32, 32)
+    texts = ["a person walks", "a person jumps", "a person walks"]
+    parts = model.training_losses(frames, texts)
+    assert set(parts) == {"lm", "itc", "total"}
+    torch.testing.assert_close(parts["total"], parts["lm"] + 0.5 * parts["itc"])
+    torch.testing.assert_close(parts["lm"], model.loss(frames, texts))
+    parts["itc"].backward()
+    assert model.itc_projection.weight.grad.abs().sum() > 0 and model.query_tokens.grad.abs().sum() > 0
+    assert model.language_model.get_input_embeddings().weight.grad is None  # ITC does not reach the LM
+    # by hand: both directions of the InfoNCE, clips 0 and 2 share a caption so each matches both
+    with torch.no_grad():
+        q = model.encode_frames(frames)
+        clips = torch.nn.functional.normalize(model.itc_projection(q).mean(1), dim=-1)
+        logits = model.itc_log_scale.exp() * clips @ model.sentence_embeddings(texts).T
+        target = torch.tensor([[0.5, 0, 0.5], [0, 1, 0], [0.5, 0, 0.5]])
+        want = 0.5 * (torch.nn.functional.cross_entropy(logits, target)
+                      + torch.nn.functional.cross_entropy(logits.T, target))
+        torch.testing.assert_close(model.contrastive_loss(q, texts), want)
+    model.save_pretrained(tmp_path / "cap")
+    assert not any(k.startswith("_sentence") for k in model.state_dict())
+    loaded = MotionCaptioner.from_pretrained(tmp_path / "cap")
+    torch.testing.assert_close(loaded.itc_projection.weight, model.itc_projection.weight)
