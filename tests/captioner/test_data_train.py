@@ -97,3 +97,19 @@ def test_augmentation_zooms_and_shifts_whole_clips_alike():
     torch.testing.assert_close(out, again)
     identity = augment_frames(still, torch.Generator().manual_seed(0), min_scale=1.0, max_shift=0.0)
     torch.testing.assert_close(identity, still, atol=1e-5, rtol=0)
+
+
+def test_crop_reads_the_centre_of_each_frame(tmp_path):
+    from PIL import Image
+
+    d = tmp_path / "clip"
+    d.mkdir()
+    img = np.zeros((40, 40, 3), np.uint8)
+    img[10:30, 10:30] = 255  # the centre half is white, the border black
+    Image.fromarray(img).save(d / "frame_00.png")
+    (d / "frames.json").write_text("{}")
+    full = load_frames_uint8(d, 1, 40)
+    centre = load_frames_uint8(d, 1, 20, crop=0.5)
+    assert full.mean() < 100 and (centre == 255).all()
+    with pytest.raises(ValueError, match="crop"):
+        load_frames_uint8(d, 1, 20, crop=0.0)
