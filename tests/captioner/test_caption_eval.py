@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from fake_evaluator import FakeEvaluator
 
 from mdd_core.captioner.evaluate import (
     CaptionedClips,
@@ -112,26 +113,10 @@ def _write_corpus(root, n_test: int = 8, *, origins: bool = True):
     return HumanML3DFolder(root), WordVectorizer(words, table)
 
 
-class FakeEvaluator:
-    """Caption -> its first word's vector; motion -> the first DIM dims of its mean valid frame."""
-
-    config = EvaluatorConfig(dim_word=DIM)
-
-    def normalise(self, features):
-        return torch.as_tensor(np.asarray(features), dtype=torch.float32)
-
-    def embed_text(self, word_embs, pos_onehot, cap_lens):
-        return torch.as_tensor(word_embs)[:, 1]
-
-    def embed_motion(self, motions, m_lens):
-        m = torch.as_tensor(motions)
-        return torch.stack([m[i, : int(n), :DIM].mean(0) for i, n in enumerate(m_lens)])
-
-
 @pytest.fixture(scope="module")
 def corpus(tmp_path_factory):
     folder, words = _write_corpus(tmp_path_factory.mktemp("fruit") / "ds")
-    return folder, Evaluation(FakeEvaluator(), words, "a fake evaluator")
+    return folder, Evaluation(FakeEvaluator(DIM), words, "a fake evaluator")
 
 
 def _human(c: int) -> str:

@@ -11,12 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from fake_evaluator import FakeEvaluator
 from test_pipeline import tiny_pipeline
 
 from mdd_core.data.humanml3d import Caption, DatasetInfo, DatasetWriter, HumanML3DFolder
 from mdd_core.errors import DatasetError
 from mdd_core.evaluation.baselines import CaptionRetrieval, retrieval_source
-from mdd_core.evaluation.evaluator import EvaluatorConfig
 from mdd_core.evaluation.metrics import multimodality_indices
 from mdd_core.evaluation.physics import mean_physics_metrics
 from mdd_core.evaluation.protocol import (
@@ -62,26 +62,10 @@ def _write(root):
     return HumanML3DFolder(root), WordVectorizer(words, table)
 
 
-class FakeEvaluator:
-    """Caption -> its first word's vector; motion -> the first DIM dims of its mean valid frame."""
-
-    config = EvaluatorConfig(dim_word=DIM)
-
-    def normalise(self, features):
-        return torch.as_tensor(np.asarray(features), dtype=torch.float32)
-
-    def embed_text(self, word_embs, pos_onehot, cap_lens):
-        return torch.as_tensor(word_embs)[:, 1]
-
-    def embed_motion(self, motions, m_lens):
-        m = torch.as_tensor(motions)
-        return torch.stack([m[i, : int(n), :DIM].mean(0) for i, n in enumerate(m_lens)])
-
-
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     folder, words = _write(tmp_path_factory.mktemp("still") / "ds")
-    return folder, TestSet(folder), Evaluation(FakeEvaluator(), words, "a fake evaluator")
+    return folder, TestSet(folder), Evaluation(FakeEvaluator(DIM), words, "a fake evaluator")
 
 
 OPTS = dict(replications=2, pool=8, diversity_times=10, mm_repeats=4, mm_times=2, seed=5)
