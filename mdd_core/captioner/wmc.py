@@ -139,16 +139,13 @@ def _motions_dataset(args: argparse.Namespace, work: Path) -> Path:
 
 def without_captions_of(source, clip_ids: list[str], origins: list[str]) -> list[str]:  # noqa: ANN001
     """The clips of ``clip_ids`` none of whose captions has one of ``origins`` (read from captions.tsv)."""
-    import csv
+    from mdd_core.captioner.evaluate import caption_origins
 
-    table = source.root / "captions.tsv"
-    if not table.is_file():
-        raise ValueError(f"--uncaptioned-by: {table} not found (the dataset records no caption origins)")
-    covered: set[str] = set()
-    with table.open(encoding="utf-8", newline="") as f:
-        for row in csv.DictReader(f, delimiter="\t"):
-            if row.get("origin") in origins:
-                covered.add(row["clip_id"])
+    table = caption_origins(source)
+    if table is None:
+        raise ValueError(f"--uncaptioned-by: {source.root / 'captions.tsv'} not found (the dataset records no "
+                         "caption origins)")
+    covered = {clip for clip, rows in table.items() if any(origin in origins for origin, _ in rows)}
     return [c for c in clip_ids if c not in covered]
 
 
