@@ -30,6 +30,7 @@ from mdd_core.errors import MDDError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("action", nargs="?", choices=["build"], help="optional: `mdd wmc build ...` is `mdd wmc ...`")
     p.add_argument("--motions", required=True,
                    help="(uncaptioned) motions: a dataset in HumanML3D layout or a folder of mocap files")
     p.add_argument("--captioner", required=True, help="a captioner folder (caption-train's OUT/captioner)")

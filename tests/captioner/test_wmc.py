@@ -118,3 +118,12 @@ def test_wmc_refuses_a_folder_without_motions(tmp_path):
 
 def _all_ids(folder):
     return [c for s in ("train", "val", "test") if folder.has_split(s) for c in folder.ids(s)]
+
+
+def test_wmc_build_is_the_same_command():
+    p = argparse.ArgumentParser()
+    wmc.add_arguments(p)
+    common = ["--motions", "m", "--captioner", "c", "--evaluator", "e", "--out", "o", "--threshold", "1"]
+    assert vars(p.parse_args(["build", *common])) | {"action": None} == vars(p.parse_args(common))
+    with pytest.raises(SystemExit):
+        p.parse_args(["make", *common])
