@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from mdd_core.evaluation.evaluator import EvaluatorConfig
+from mdd_core.evaluation.words import WordVectorizer
 
 
 class FakeEvaluator:
@@ -24,3 +25,10 @@ class FakeEvaluator:
     def embed_motion(self, motions, m_lens):
         m = torch.as_tensor(motions)
         return torch.stack([m[i, : int(n), : self.dim].mean(0) for i, n in enumerate(m_lens)])
+
+
+def fake_word_vectors(vectors: dict[str, np.ndarray], dim: int) -> WordVectorizer:
+    """sos / eos / unk (zero vectors) and then ``vectors``' words, for :class:`FakeEvaluator`."""
+    words = ["sos", "eos", "unk", *vectors]
+    table = np.concatenate([np.zeros((3, dim), np.float32), np.stack(list(vectors.values()))])
+    return WordVectorizer(words, table)

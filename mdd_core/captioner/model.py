@@ -151,14 +151,9 @@ def _check_blip2_folder(folder: str | os.PathLike) -> Path:
 # -- tokenizer -----------------------------------------------------------------------------------------
 
 
-def load_pretrained_language_side(reference: str, *, weights: bool = True):  # noqa: ANN201 - HF objects
-    """(causal decoder, tokenizer) from a BERT-style encoder folder or package, files on disk only.
-
-    The encoder's weights fill the decoder's self-attention and MLPs; the prediction head is new
-    (its output matrix is tied to the word embeddings). The tokenizer gets [CLS] as bos and [SEP] as
-    eos, tokens it already has, so its size does not change. ``weights=False`` builds the same
-    decoder randomly initialised (a saved captioner's weights are loaded over it).
-    """
+def load_pretrained_tokenizer(reference: str):  # noqa: ANN201 - a HF tokenizer
+    """The tokenizer of a BERT-style encoder folder or package, with [CLS] as bos and [SEP] as eos
+    (tokens it already has, so its size does not change)."""
     import transformers
 
     from mdd_core.text.hsa import _quiet_transformers, resolve_backbone
@@ -166,15 +161,27 @@ def load_pretrained_language_side(reference: str, *, weights: bool = True):  # n
     folder = resolve_backbone(reference)
     with _quiet_transformers():
         tokenizer = transformers.AutoTokenizer.from_pretrained(folder, local_files_only=True)
-        if weights:
-            model = transformers.BertLMHeadModel.from_pretrained(folder, is_decoder=True, local_files_only=True)
-        else:
-            config = transformers.AutoConfig.from_pretrained(folder, local_files_only=True, is_decoder=True)
-            model = transformers.BertLMHeadModel(config)
     if tokenizer.cls_token is None or tokenizer.sep_token is None:
         raise ValueError(f"{folder}: the tokenizer has no [CLS]/[SEP] tokens to start and end captions")
     tokenizer.add_special_tokens({"bos_token": tokenizer.cls_token, "eos_token": tokenizer.sep_token})
-    return model, tokenizer
+    return tokenizer
+
+
+def load_pretrained_decoder(reference: str, *, weights: bool = True):  # noqa: ANN201 - a HF model
+    """A causal decoder (``BertLMHeadModel``, ``is_decoder=True``) from a BERT-style encoder folder or
+    package, files on disk only. The encoder's weights fill its self-attention and MLPs; the
+    prediction head is new (its output matrix tied to the word embeddings). ``weights=False`` builds
+    it randomly initialised (a saved captioner's weights are loaded over it)."""
+    import transformers
+
+    from mdd_core.text.hsa import _quiet_transformers, resolve_backbone
+
+    folder = resolve_backbone(reference)
+    with _quiet_transformers():
+        if weights:
+            return transformers.BertLMHeadModel.from_pretrained(folder, is_decoder=True, local_files_only=True)
+        config = transformers.AutoConfig.from_pretrained(folder, local_files_only=True, is_decoder=True)
+        return transformers.BertLMHeadModel(config)
 
 
 def build_word_tokenizer(captions: Sequence[str], min_frequency: int = 1):  # noqa: ANN201 - a HF tokenizer
@@ -235,8 +242,8 @@ class MotionCaptioner(nn.Module):
             q = self.qformer.config
             self.query_tokens = nn.Parameter(torch.randn(1, config.num_query_tokens, q.hidden_size) * 0.02)
             if config.pretrained_language_model:
-                self.language_model, _ = load_pretrained_language_side(config.pretrained_language_model,
-                                                                       weights=pretrained_weights)
+                self.language_model = load_pretrained_decoder(config.pretrained_language_model,
+                                                              weights=pretrained_weights)
             else:
                 lm_args = dict(config.language_model)
                 self.language_model = AutoModelForCausalLM.from_config(

@@ -30,12 +30,13 @@ from mdd_core.captioner.model import (
     CaptionerConfig,
     MotionCaptioner,
     build_word_tokenizer,
-    load_pretrained_language_side,
+    load_pretrained_tokenizer,
 )
 from mdd_core.config import ConfigBase, atomic_write_text
 from mdd_core.data.humanml3d import HumanML3DFolder
 from mdd_core.errors import DatasetError
 from mdd_core.training import ddp
+from mdd_core.training.checkpoint import atomic_folder
 from mdd_core.training.loop import LoopConfig, fit
 from mdd_core.training.sampler import EpochSampler, shard
 
@@ -106,7 +107,7 @@ def build_model(opts: CaptionTrainOptions, train: CaptionPairs | None, out: Path
         config = CaptionerConfig.minilm(num_frames=opts.num_frames, image_size=opts.image_size, width=opts.width,
                                         layers=opts.layers, patch_size=opts.patch_size, crop=opts.crop)
         config.itc_weight = opts.itc_weight
-        _, tokenizer = load_pretrained_language_side(config.pretrained_language_model, weights=False)
+        tokenizer = load_pretrained_tokenizer(config.pretrained_language_model)
         return MotionCaptioner(config, tokenizer)
     tok_dir = out / "tokenizer"
     if tok_dir.is_dir():
@@ -207,17 +208,9 @@ def _best(out: Path) -> tuple[int, float]:
 
 
 def _save_best(model: MotionCaptioner, out: Path, step: int, val_loss: float) -> None:
-    tmp = out / f"{BEST}.new"
-    model.save_pretrained(tmp)
-    atomic_write_text(tmp / "selected.json", json.dumps({"step": step, "val_loss": val_loss}) + "\n")
-    old = out / f"{BEST}.old"
-    if (out / BEST).exists():
-        (out / BEST).rename(old)
-    tmp.rename(out / BEST)
-    if old.exists():
-        import shutil
-
-        shutil.rmtree(old)
+    with atomic_folder(out / BEST) as tmp:  # the weights and their step appear together, or not at all
+        model.save_pretrained(tmp)
+        atomic_write_text(tmp / "selected.json", json.dumps({"step": step, "val_loss": val_loss}) + "\n")
 
 
 def _to(batch: tuple[torch.Tensor, list[str]], device: torch.device) -> tuple[torch.Tensor, list[str]]:

@@ -23,15 +23,23 @@ def evaluated_joints(obj, frames) -> np.ndarray:
     """World joint positions (T, 22, 3), Y up, of the armature's evaluated pose at ``frames``."""
     import bpy
 
-    scene = bpy.context.scene
-    out = np.zeros((len(frames), pm.NUM_JOINTS, 3))
-    for t, f in enumerate(frames):
-        scene.frame_set(int(f))
-        ob = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-        mw = np.array(ob.matrix_world)
-        heads = np.array([ob.pose.bones[n].head for n in pm.JOINT_NAMES])
-        out[t] = heads @ mw[:3, :3].T + mw[:3, 3]
-    return pm.from_blender(out)
+    from blender_addon.operators import rig_joints
+
+    return rig_joints(obj, bpy.context.scene, np.asarray(frames))
+
+
+def hide_libegl(monkeypatch) -> None:
+    """Make loading libEGL fail as on a machine without it (the renderer probes it with ctypes)."""
+    from blender_addon import render
+
+    real = render.ctypes.CDLL
+
+    def no_egl(name, *a, **k):
+        if "EGL" in str(name):
+            raise OSError(f"{name}: cannot open shared object file")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(render.ctypes, "CDLL", no_egl)
 
 
 # A-pose arms (45° down), legs and spine as the T-pose; lengths differ per bone from the motion's.
@@ -133,3 +141,29 @@ def drive_modal(job, done, rec: Recorder, *, events=(), timeout: float = 60.0):
         answers.append(run.step(bpy.context, "TIMER"))
     assert modal.active() is None and rec.ended == 1
     return answers
+
+
+def markers(scene) -> list[tuple[str, int, bool]]:
+    """The scene's timeline markers as sorted (name, frame, selected)."""
+    return sorted((m.name, m.frame, m.select) for m in scene.timeline_markers)
+
+
+def scene_snapshot(scene) -> dict:
+    """Everything generation may touch: data counts and names, the target's animation (action, slot,
+    NLA, rotation modes), the scene's range and its markers. Equal before and after = left as it was."""
+    import bpy
+
+    obj = scene.mdd.target
+    ad = obj.animation_data if obj is not None else None
+    return {
+        "counts": (len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.actions), len(bpy.data.meshes)),
+        "actions": sorted(a.name for a in bpy.data.actions),
+        "target": obj.name if obj is not None else None,
+        "action": ad.action.name if ad is not None and ad.action is not None else None,
+        "slot": ad.action_slot.identifier if ad is not None and ad.action_slot is not None else None,
+        "tracks": [(t.name, t.mute, [(st.name, st.action.name) for st in t.strips]) for t in ad.nla_tracks]
+        if ad is not None else None,
+        "modes": [pb.rotation_mode for pb in obj.pose.bones] if obj is not None and obj.pose else None,
+        "scene": (scene.frame_start, scene.frame_end, scene.render.fps, scene.frame_current),
+        "markers": markers(scene),
+    }  # fmt: skip

@@ -16,7 +16,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("one_thread_workers")]
 
-from addon_helpers import Recorder, drive_modal, fixture_motion  # noqa: E402
+from addon_helpers import Recorder, drive_modal, fixture_motion, scene_snapshot  # noqa: E402
 
 from blender_addon import generate, modal  # noqa: E402
 from blender_addon.keying import key_motion  # noqa: E402
@@ -68,22 +68,6 @@ def _animated_target(scene):
     return obj
 
 
-def snapshot(scene) -> dict:
-    obj = scene.mdd.target
-    ad = obj.animation_data if obj is not None else None
-    return {
-        "counts": (len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.actions), len(bpy.data.meshes)),
-        "actions": sorted(a.name for a in bpy.data.actions),
-        "target": obj.name if obj is not None else None,
-        "action": ad.action.name if ad is not None and ad.action is not None else None,
-        "slot": ad.action_slot.identifier if ad is not None and ad.action_slot is not None else None,
-        "tracks": [(t.name, t.mute, [(st.name, st.action.name) for st in t.strips]) for t in ad.nla_tracks]
-        if ad is not None else None,
-        "modes": [pb.rotation_mode for pb in obj.pose.bones] if obj is not None and obj.pose else None,
-        "scene": (scene.frame_start, scene.frame_end, scene.render.fps, scene.frame_current),
-    }
-
-
 def _run(job, rec: Recorder, *, events=(), timeout: float = 60.0):
     done = lambda context, joints: key_generated(context, _request(), joints)  # noqa: E731
     return drive_modal(job, done, rec, events=events, timeout=timeout)
@@ -115,34 +99,34 @@ def test_modal_generation_through_the_worker_keys_the_workers_joints(addon, tiny
 
 def test_escape_cancels_and_leaves_the_scene_exactly_as_it_was(addon, tiny_model):
     _animated_target(addon)
-    before = snapshot(addon)
+    before = scene_snapshot(addon)
     rec = Recorder()
     job = generate.start_job(_request(), str(tiny_model), "CPU")
     answers = _run(job, rec, events=["MOUSEMOVE", "ESC"])
     assert answers[:2] == [{"PASS_THROUGH"}, {"RUNNING_MODAL"}] and answers[-1] == {"CANCELLED"}
     assert job.state == "cancelled" and job.joints is None
     assert rec.reports == [("WARNING", "Generation cancelled; the scene is unchanged")]
-    assert snapshot(addon) == before
+    assert scene_snapshot(addon) == before
     job = generate.start_job(_request(), str(tiny_model), "CPU")  # the same worker serves the next request
     assert _run(job, Recorder())[-1] == {"FINISHED"}
 
 
 def test_failures_report_one_error_and_leave_the_scene_exactly_as_it_was(addon, tiny_model, tmp_path):
     _animated_target(addon)
-    before = snapshot(addon)
+    before = scene_snapshot(addon)
     rec = Recorder()
     answers = _run(generate.start_job(_request(), str(tmp_path / "no_model"), "CPU"), rec)  # the worker's error
     assert answers[-1] == {"CANCELLED"} and rec.reports[0][0] == "ERROR"
     assert "no_model: pipeline folder not found" in rec.reports[0][1]
-    assert snapshot(addon) == before
+    assert scene_snapshot(addon) == before
     arm = bpy.data.armatures.new("Odd")  # keying fails after generation: a target with no SMPL or preset bones
     odd = bpy.data.objects.new("Odd", arm)
     addon.collection.objects.link(odd)
     addon.mdd.target = odd
-    before = snapshot(addon)
+    before = scene_snapshot(addon)
     rec = Recorder()
     assert _run(generate.start_job(_request(), str(tiny_model), "CPU"), rec)[-1] == {"CANCELLED"}
-    assert rec.reports[0][0] == "ERROR" and snapshot(addon) == before
+    assert rec.reports[0][0] == "ERROR" and scene_snapshot(addon) == before
 
 
 def test_blender_progress_drives_the_window_managers_calls_headless(addon):
@@ -191,9 +175,9 @@ def test_blocking_worker_path_progress_and_cancel(tiny_model):
 def test_a_worker_dying_mid_request_fails_cleanly(addon, tiny_model):
     """Last in the module: it kills the shared worker."""
     _animated_target(addon)
-    before = snapshot(addon)
+    before = scene_snapshot(addon)
     job = generate.start_job(_request(), str(tiny_model), "CPU")
     job.client.kill()
     rec = Recorder()
     assert _run(job, rec)[-1] == {"CANCELLED"} and "exited with code -9" in rec.reports[0][1]
-    assert snapshot(addon) == before
+    assert scene_snapshot(addon) == before

@@ -106,20 +106,11 @@ def test_preview_without_a_rig_is_an_error_and_changes_nothing(addon):
 
 
 def test_preview_without_libegl_is_one_line_and_changes_nothing(addon, monkeypatch):
-    import ctypes
-
-    from blender_addon import render
+    from addon_helpers import hide_libegl
 
     obj, _ = _keyed_rig(addon)
     frame = addon.frame_current
-    real = ctypes.CDLL
-
-    def no_egl(name, *a, **k):
-        if "EGL" in str(name):
-            raise OSError(f"{name}: cannot open shared object file")
-        return real(name, *a, **k)
-
-    monkeypatch.setattr(render.ctypes, "CDLL", no_egl)
+    hide_libegl(monkeypatch)
     before = _counts()
     with pytest.raises(RuntimeError, match="libEGL") as err:
         bpy.ops.mdd.render_preview()

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import ctypes
 import json
 
 import numpy as np
 import pytest
-from addon_helpers import fixture_motion
+from addon_helpers import fixture_motion, hide_libegl
 
 from blender_addon import render
 
@@ -54,14 +53,7 @@ def test_facing_of_the_rest_pose_is_minus_y():
 
 
 def test_missing_libegl_is_one_line_before_any_render(monkeypatch, tmp_path, capsys):
-    real = ctypes.CDLL
-
-    def no_egl(name, *a, **k):
-        if "EGL" in str(name):
-            raise OSError(f"{name}: cannot open shared object file")
-        return real(name, *a, **k)
-
-    monkeypatch.setattr(render.ctypes, "CDLL", no_egl)
+    hide_libegl(monkeypatch)
     with pytest.raises(render.RenderUnavailableError, match="libEGL.so.1 cannot be loaded") as err:
         render.check_egl()
     assert "\n" not in str(err.value)

@@ -17,7 +17,14 @@ import pytest
 bpy = pytest.importorskip("bpy")
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("one_thread_workers")]
 
-from addon_helpers import Recorder, drive_modal, evaluated_joints, fixture_motion  # noqa: E402
+from addon_helpers import (  # noqa: E402
+    Recorder,
+    drive_modal,
+    evaluated_joints,
+    fixture_motion,
+    markers,
+    scene_snapshot,
+)
 
 from blender_addon import generate, panel  # noqa: E402
 from blender_addon.keying import key_motion  # noqa: E402
@@ -61,27 +68,6 @@ def _request() -> generate.TimelineRequest:
 def _reference(tiny_model) -> np.ndarray:
     fn = generate.find_timeline_fn(str(tiny_model), "CPU", in_process=True)
     return fn(list(SEGMENTS), 2, 1.5, 2, 5, 2, None)
-
-
-def _markers(scene) -> list[tuple[str, int, bool]]:
-    return sorted((m.name, m.frame, m.select) for m in scene.timeline_markers)
-
-
-def snapshot(scene) -> dict:
-    """Everything generation may touch: data counts and names, the target's animation, the scene's range, markers."""
-    obj = scene.mdd.target
-    ad = obj.animation_data if obj is not None else None
-    return {
-        "counts": (len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.actions), len(bpy.data.meshes)),
-        "actions": sorted(a.name for a in bpy.data.actions),
-        "target": obj.name if obj is not None else None,
-        "action": ad.action.name if ad is not None and ad.action is not None else None,
-        "tracks": [(t.name, t.mute, [(st.name, st.action.name) for st in t.strips]) for t in ad.nla_tracks]
-        if ad is not None else None,
-        "modes": [pb.rotation_mode for pb in obj.pose.bones] if obj is not None and obj.pose else None,
-        "scene": (scene.frame_start, scene.frame_end, scene.render.fps, scene.frame_current),
-        "markers": _markers(scene),
-    }  # fmt: skip
 
 
 def _user_scene(scene):
@@ -212,7 +198,7 @@ def test_panel_draws_the_segment_list_in_timeline_mode_only(addon):
 # Generation
 
 
-def test_execute_keys_one_action_per_sample_over_the_whole_timeline_with_markers(addon, tiny_model):
+def test_execute_keys_one_action_per_sample_over_the_whole_timeline_withmarkers(addon, tiny_model):
     addon.timeline_markers.new("user", frame=10)
     assert bpy.ops.mdd.generate("INVOKE_DEFAULT") == {"FINISHED"}  # background: invoke() -> execute()
     obj = addon.mdd.target
@@ -223,7 +209,7 @@ def test_execute_keys_one_action_per_sample_over_the_whole_timeline_with_markers
         assert list(act["mdd_segment_starts"]) == STARTS and list(act["mdd_segment_frames"]) == [48, 40]
     assert (addon.frame_start, addon.frame_end) == (1, TOTAL)
     assert [t.mute for t in obj.animation_data.nla_tracks] == [False, True]
-    assert [m[:2] for m in _markers(addon)] == [("a person jumps", 49), ("a person walks forward", 1), ("user", 10)]
+    assert [m[:2] for m in markers(addon)] == [("a person jumps", 49), ("a person walks forward", 1), ("user", 10)]
     ref = _reference(tiny_model)
     frames = [1, 47, 48, 49, 50, TOTAL]  # across the seam
     got = evaluated_joints(obj, frames)
@@ -233,7 +219,7 @@ def test_execute_keys_one_action_per_sample_over_the_whole_timeline_with_markers
 def test_modal_timeline_through_the_worker(addon, tiny_model):
     _user_scene(addon)
     addon.mdd.target = None  # a new rig
-    markers = _markers(addon)
+    before = markers(addon)
     rec = Recorder()
     job = generate.start_job(_request(), str(tiny_model), "CPU")
     assert isinstance(job, TimelineJob)
@@ -246,7 +232,7 @@ def test_modal_timeline_through_the_worker(addon, tiny_model):
     assert fractions == sorted(fractions) and fractions[-1] == 1.0
     assert rec.reports == [("INFO", f"2 sample(s) keyed on SMPL22: {NAME} [0], {NAME} [1]; 2 segment(s), "
                                     "88 frames, markers at frames 1, 49")]  # fmt: skip
-    assert _markers(addon) == sorted(markers + [("a person walks forward", 1, True)])  # 'a person jumps' was at 49
+    assert markers(addon) == sorted(before + [("a person walks forward", 1, True)])  # 'a person jumps' was at 49
 
 
 def test_blocking_worker_path_and_its_cancel(tiny_model):
@@ -261,7 +247,7 @@ def test_blocking_worker_path_and_its_cancel(tiny_model):
 
 def test_escape_cancels_and_leaves_the_scene_and_markers_exactly_as_they_were(addon, tiny_model):
     _user_scene(addon)
-    before = snapshot(addon)
+    before = scene_snapshot(addon)
     rec = Recorder()
     request = generate.TimelineRequest(_request().segments, samples=2, scale=1.5, steps=20, seed=5, overlap=2)
     job = generate.start_job(request, str(tiny_model), "CPU")
@@ -270,30 +256,30 @@ def test_escape_cancels_and_leaves_the_scene_and_markers_exactly_as_they_were(ad
     assert answers[-1] == {"CANCELLED"}
     assert job.state == "cancelled" and job.joints is None
     assert rec.reports == [("WARNING", "Generation cancelled; the scene is unchanged")]
-    assert snapshot(addon) == before
+    assert scene_snapshot(addon) == before
 
 
 def test_failures_leave_the_scene_and_markers_exactly_as_they_were(addon, tiny_model, monkeypatch):
     _user_scene(addon)
-    before = snapshot(addon)
+    before = scene_snapshot(addon)
     rec = Recorder()  # the worker's error, as one line
     assert _run(generate.start_job(_request(), str(tiny_model.parent / "no_model"), "CPU"), rec)[-1] == {"CANCELLED"}
     assert rec.reports[0][0] == "ERROR" and "no_model: pipeline folder not found" in rec.reports[0][1]
-    assert snapshot(addon) == before
+    assert scene_snapshot(addon) == before
     arm = bpy.data.armatures.new("Odd")  # keying fails after generation, once the markers are placed
     odd = bpy.data.objects.new("Odd", arm)
     addon.collection.objects.link(odd)
     addon.mdd.target = odd
-    before = snapshot(addon)
+    before = scene_snapshot(addon)
     rec = Recorder()
     assert _run(generate.start_job(_request(), str(tiny_model), "CPU"), rec)[-1] == {"CANCELLED"}
     assert rec.reports[0][0] == "ERROR" and "bone mapping" in rec.reports[0][1]
-    assert snapshot(addon) == before
+    assert scene_snapshot(addon) == before
     addon.mdd.target = None  # a new rig, keying fails: the rig and the markers go
-    before = snapshot(addon)
+    before = scene_snapshot(addon)
     from blender_addon import keying
 
     monkeypatch.setattr(keying, "_fill_action", lambda *a: (_ for _ in ()).throw(RuntimeError("injected")))
     with pytest.raises(RuntimeError, match="injected"):  # bpy.ops raises what the operator reported as an error
         bpy.ops.mdd.generate()
-    assert snapshot(addon) == before
+    assert scene_snapshot(addon) == before

@@ -15,7 +15,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from fake_evaluator import FakeEvaluator
+from fake_evaluator import FakeEvaluator, fake_word_vectors
 
 from mdd_core.captioner.evaluate import (
     CaptionedClips,
@@ -108,9 +108,7 @@ def _write_corpus(root, n_test: int = 8, *, origins: bool = True):
                    [k for _, k in caps], split)
         rows += [f"{clip_id}\t{n}\t{o}\t{k.text}" for n, (o, k) in enumerate(caps)]
     writer.finish({"captions.tsv": "\n".join(rows) + "\n"} if origins else None)
-    words = ["sos", "eos", "unk", *vectors]
-    table = np.concatenate([np.zeros((3, DIM), np.float32), np.stack(list(vectors.values()))])
-    return HumanML3DFolder(root), WordVectorizer(words, table)
+    return HumanML3DFolder(root), fake_word_vectors(vectors, DIM)
 
 
 @pytest.fixture(scope="module")

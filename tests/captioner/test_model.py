@@ -184,11 +184,11 @@ def test_paper_preset_loads_blip2_freezes_the_language_model_and_saves_only_tune
 
 
 def test_minilm_preset_warm_starts_the_language_side_from_the_shipped_weights(tmp_path):
-    from mdd_core.captioner.model import load_pretrained_language_side
+    from mdd_core.captioner.model import load_pretrained_tokenizer
     from mdd_core.text.hsa import load_backbone, resolve_backbone
 
     config = CaptionerConfig.minilm(num_frames=2, image_size=32, width=32, layers=1, max_caption_tokens=12)
-    _, tokenizer = load_pretrained_language_side(config.pretrained_language_model, weights=False)
+    tokenizer = load_pretrained_tokenizer(config.pretrained_language_model)
     assert (tokenizer.bos_token, tokenizer.eos_token) == ("[CLS]", "[SEP]")
     torch.manual_seed(0)
     model = MotionCaptioner(config, tokenizer)

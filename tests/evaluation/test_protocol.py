@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from fake_evaluator import FakeEvaluator
+from fake_evaluator import FakeEvaluator, fake_word_vectors
 from test_pipeline import tiny_pipeline
 
 from mdd_core.data.humanml3d import Caption, DatasetInfo, DatasetWriter, HumanML3DFolder
@@ -35,7 +35,6 @@ from mdd_core.evaluation.protocol import (
     run_protocol,
     vq_source,
 )
-from mdd_core.evaluation.words import WordVectorizer
 from mdd_core.representation import features_to_joints
 
 DIM = 8
@@ -57,9 +56,7 @@ def _write(root):
         split = "test" if c < N_TEST else "train"
         writer.add(f"s{c:02d}", np.repeat(pose[None], length, 0), np.zeros((length, 22, 3), np.float32), caps, split)
     writer.finish()
-    words = ["sos", "eos", "unk", *vectors]
-    table = np.concatenate([np.zeros((3, DIM), np.float32), np.stack(list(vectors.values()))])
-    return HumanML3DFolder(root), WordVectorizer(words, table)
+    return HumanML3DFolder(root), fake_word_vectors(vectors, DIM)
 
 
 @pytest.fixture(scope="module")
