@@ -167,3 +167,13 @@ def scene_snapshot(scene) -> dict:
         "scene": (scene.frame_start, scene.frame_end, scene.render.fps, scene.frame_current),
         "markers": markers(scene),
     }  # fmt: skip
+
+
+def unmappable_target(scene):
+    """An empty armature (no SMPL or preset bones) made the scene's target: keying onto it must fail."""
+    import bpy
+
+    odd = bpy.data.objects.new("Odd", bpy.data.armatures.new("Odd"))
+    scene.collection.objects.link(odd)
+    scene.mdd.target = odd
+    return odd

@@ -16,7 +16,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("one_thread_workers")]
 
-from addon_helpers import Recorder, drive_modal, fixture_motion, scene_snapshot  # noqa: E402
+from addon_helpers import Recorder, drive_modal, fixture_motion, scene_snapshot, unmappable_target  # noqa: E402
 
 from blender_addon import generate, modal  # noqa: E402
 from blender_addon.keying import key_motion  # noqa: E402
@@ -119,10 +119,7 @@ def test_failures_report_one_error_and_leave_the_scene_exactly_as_it_was(addon, 
     assert answers[-1] == {"CANCELLED"} and rec.reports[0][0] == "ERROR"
     assert "no_model: pipeline folder not found" in rec.reports[0][1]
     assert scene_snapshot(addon) == before
-    arm = bpy.data.armatures.new("Odd")  # keying fails after generation: a target with no SMPL or preset bones
-    odd = bpy.data.objects.new("Odd", arm)
-    addon.collection.objects.link(odd)
-    addon.mdd.target = odd
+    unmappable_target(addon)  # keying fails after generation
     before = scene_snapshot(addon)
     rec = Recorder()
     assert _run(generate.start_job(_request(), str(tiny_model), "CPU"), rec)[-1] == {"CANCELLED"}

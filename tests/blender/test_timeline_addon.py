@@ -24,6 +24,7 @@ from addon_helpers import (  # noqa: E402
     fixture_motion,
     markers,
     scene_snapshot,
+    unmappable_target,
 )
 
 from blender_addon import generate, panel  # noqa: E402
@@ -266,10 +267,7 @@ def test_failures_leave_the_scene_and_markers_exactly_as_they_were(addon, tiny_m
     assert _run(generate.start_job(_request(), str(tiny_model.parent / "no_model"), "CPU"), rec)[-1] == {"CANCELLED"}
     assert rec.reports[0][0] == "ERROR" and "no_model: pipeline folder not found" in rec.reports[0][1]
     assert scene_snapshot(addon) == before
-    arm = bpy.data.armatures.new("Odd")  # keying fails after generation, once the markers are placed
-    odd = bpy.data.objects.new("Odd", arm)
-    addon.collection.objects.link(odd)
-    addon.mdd.target = odd
+    unmappable_target(addon)  # keying fails after generation, once the markers are placed
     before = scene_snapshot(addon)
     rec = Recorder()
     assert _run(generate.start_job(_request(), str(tiny_model), "CPU"), rec)[-1] == {"CANCELLED"}
