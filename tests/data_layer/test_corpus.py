@@ -27,8 +27,8 @@ def test_corpus_layout_and_metadata(cmu_corpus) -> None:
     assert stats["captions_by_origin"]["humanml3d"] > 0 and stats["captions_by_origin"]["motion"] > 0
     mean, std = ds.mean_std()
     assert np.isfinite(mean).all() and (std > 0).all()
-    # subject 35 has no ASF here: its takes are reported, not silently dropped
-    assert "35.asf" in (cmu_corpus / "failures.txt").read_text()
+    # partial AMC takes (frames not counted from 1) are reported, not silently dropped
+    assert "AMC counts from 1" in (cmu_corpus / "failures.txt").read_text()
 
 
 def test_split_by_subject_never_by_clip(cmu_corpus) -> None:
