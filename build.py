@@ -199,7 +199,8 @@ def cmd_addon(args: list[str]) -> int:
         stage = Path(tmp) / "stage"
         shutil.copytree(source, stage, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         (stage / "vendor" / "mdd_core").mkdir(parents=True)
-        for name in ("__init__.py", "skeleton.py"):  # numpy only; nothing else of mdd_core runs inside Blender
+        # numpy only: the skeleton and the one request type with its checks; the model itself never runs in Blender
+        for name in ("__init__.py", "skeleton.py", "errors.py", "validation.py", "request.py"):
             shutil.copy2(ROOT / "mdd_core" / name, stage / "vendor" / "mdd_core" / name)
         shutil.copytree(ROOT / "assets" / "skeleton", stage / "vendor" / "assets" / "skeleton")
         built = Path(tmp) / target.name

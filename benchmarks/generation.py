@@ -140,7 +140,7 @@ def latency_matrix(configs: list[str], device: torch.device, repeats: int, sampl
             base = None
             for steps in (100, 50, 20, 10):
                 def call(samples=samples, steps=steps, pipe=pipe):
-                    return pipe(prompt, length=196, samples=samples, scale=2.5, steps=steps, seed=0)
+                    return pipe(prompt, 196, samples=samples, scale=2.5, steps=steps, seed=0)
                 seconds = timed(call, repeats, device)
                 base = base or seconds
                 print(f"{samples:7d} {steps:5d} {seconds:9.3f} {seconds / base:11.2f}  {peak_memory_mb(device)}")
@@ -191,7 +191,7 @@ def compare_revision(rev: str, rounds: int, seeds: int) -> None:
     print(f"{'steps':>5s} {'old s':>8s} {'new s':>8s} {'new / old':>9s} {'per-round ratios'}")
     for steps in (100, 20):
         def call(pipe, steps=steps):
-            return pipe(prompt, length=196, samples=4, scale=2.5, steps=steps, seed=0)
+            return pipe(prompt, 196, samples=4, scale=2.5, steps=steps, seed=0)
         call(new), call(old)  # warm-up
         times = {"old": [], "new": []}
         for r in range(rounds):
@@ -214,8 +214,8 @@ def compare_revision(rev: str, rounds: int, seeds: int) -> None:
     same = 0
     for p, steps, seed, scale, guidance in cases:
         length = [196, 120] if isinstance(p, list) else 196 if seed % 2 == 0 else 120
-        kwargs = dict(length=length, samples=3, scale=scale, steps=steps, seed=seed, guidance=guidance)
-        a, b = new(p, **kwargs), old(p, **kwargs)
+        kwargs = dict(samples=3, scale=scale, steps=steps, seed=seed, guidance=guidance)
+        a, b = new(p, length, **kwargs), old(p, length, **kwargs)  # positional: old revisions named it length
         equal = torch.equal(a.tokens, b.tokens)
         same += equal
         if not equal:
@@ -240,7 +240,7 @@ def compare_parts(rev: str, repeats: int) -> None:
     new.schedule.step = capture
     new.set_progress_bar_config(disable=True)
     with torch.inference_mode():
-        new("a person walks forward and waves with the right hand", length=196, samples=4, scale=2.5, steps=100,
+        new("a person walks forward and waves with the right hand", 196, samples=4, scale=2.5, steps=100,
             seed=0)
     del new.schedule.step
     cases = captured[::20]  # t = 99, 79, ..., 19
@@ -352,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
                      forward_flops(c, 8, 49, n_text)))
         for steps in (100, 20):
             def call(steps=steps):
-                return pipe("a person walks forward and waves with the right hand", length=196, samples=4,
+                return pipe("a person walks forward and waves with the right hand", 196, samples=4,
                             scale=2.5, steps=steps, seed=0)
             text_kv = c.num_layers * 2 * 8 * n_text * c.condition_dim * 2 * c.width  # once per call
             flops = steps * forward_flops(c, 8, 49, n_text, with_text_kv=False) + text_kv

@@ -45,7 +45,7 @@ def main() -> None:
     for prompt in PROMPTS:
         spreads, moving = [], []
         for s in scales:
-            out = pipe(prompt, length=120, samples=args.samples, scale=s, steps=args.steps, seed=0)
+            out = pipe(prompt, 120, samples=args.samples, scale=s, steps=args.steps, seed=0)
             spreads.append(spread(out.joints))
             speed = np.linalg.norm(out.joints[:, -1, 0, [0, 2]] - out.joints[:, 0, 0, [0, 2]], axis=-1) / 6.0
             moving.append(float((speed > 0.5).mean()))

@@ -190,7 +190,7 @@ def stage_table(events) -> tuple[dict[str, float], dict[str, float], float, coll
 
 def wall_time(pipe: MDDPipeline, steps: int, repeats: int) -> float:
     def call():
-        return pipe(PROMPT, length=196, samples=4, scale=2.5, steps=steps, seed=0)
+        return pipe(PROMPT, 196, samples=4, scale=2.5, steps=steps, seed=0)
     call()
     times = []
     for _ in range(repeats):
@@ -224,10 +224,10 @@ def main(argv: list[str] | None = None) -> int:
     plain = wall_time(pipe, args.steps, args.repeats)
 
     with instrumented(pipe, modules):
-        pipe(PROMPT, length=196, samples=4, scale=2.5, steps=args.steps, seed=0)  # warm-up under the hooks
+        pipe(PROMPT, 196, samples=4, scale=2.5, steps=args.steps, seed=0)  # warm-up under the hooks
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             with record_function(TOTAL):
-                pipe(PROMPT, length=196, samples=4, scale=2.5, steps=args.steps, seed=0)
+                pipe(PROMPT, 196, samples=4, scale=2.5, steps=args.steps, seed=0)
     ops, python, total, counts, top, per_stage = stage_table(prof.events())
 
     code = f"revision {args.rev}" if args.rev else "this working tree"

@@ -35,10 +35,10 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import export, posemath  # noqa: E402
-from .keying import FPS, key_motion  # noqa: E402
+from .keying import key_motion  # noqa: E402
 from .rig import build_rig  # noqa: E402
 
-__all__ = ["main", "run", "script_args", "frames_of", "generate_joints"]
+__all__ = ["main", "run", "script_args", "request_of", "generate_joints"]
 
 GENERATION_FLAGS = ("model", "length", "frames", "scale", "steps", "worker_python")  # besides --samples, --seed
 
@@ -56,8 +56,9 @@ def _parser() -> argparse.ArgumentParser:
     source.add_argument("--prompt", help="generate from this text with the model")
     p.add_argument("--model", type=Path, help="pipeline folder for --prompt (default: the embedded default model)")
     length = p.add_mutually_exclusive_group()
-    length.add_argument("--length", type=float, help="seconds, 2.0..9.8 at 20 fps (default: 6.0)")
-    length.add_argument("--frames", type=int, help="frames instead: 40..196, a multiple of 4")
+    length.add_argument("--seconds", "--length", dest="length", type=float,
+                        help="length in seconds, rounded to whole tokens (0.2 s at 20 fps; default: 6)")
+    length.add_argument("--frames", type=int, help="length in frames instead: >= 40, a multiple of 4")
     p.add_argument("--samples", type=int, default=1, help="motions to generate (default: %(default)s)")
     p.add_argument("--scale", type=float, help="guidance scale s (default: the model's)")
     p.add_argument("--steps", type=int, help="sampling steps (default: the model's)")
@@ -90,16 +91,18 @@ def _save_blend(path: Path) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def frames_of(args: argparse.Namespace) -> int:
-    """--frames, or --length in seconds (default 6) rounded to the nearest multiple of 4 frames (SPEC §8)."""
-    if args.frames is not None:
-        if not (40 <= args.frames <= 196 and args.frames % 4 == 0):
-            raise ValueError(f"--frames must be 40..196 and a multiple of 4, got {args.frames}")
-        return args.frames
-    seconds = 6.0 if args.length is None else args.length
-    if not 2.0 <= seconds <= 9.8:
-        raise ValueError(f"--length must be 2..9.8 seconds (40..196 frames at 20 fps), got {seconds:g}")
-    return 4 * round(seconds * FPS / 4)
+def request_of(args: argparse.Namespace):  # noqa: ANN201 - a mdd_core.request.GenerationRequest
+    """The command line as a checked generation request (the project's one request type); errors name the flag."""
+    from mdd_core.request import GenerationRequest
+
+    try:
+        return GenerationRequest.from_prompt(args.prompt or "", seconds=args.length, frames=args.frames,
+                                             samples=args.samples, scale=args.scale, steps=args.steps,
+                                             seed=args.seed).check()  # fmt: skip
+    except ValueError as err:
+        text = str(err)
+        flag = {"seconds": "--seconds", "frames": "--frames", "prompt": "--prompt"}.get(text.split(" ", 1)[0])
+        raise ValueError(f"{flag}{text[text.index(' '):]}" if flag else f"--{text}") from None
 
 
 def _progress(step: int, total: int) -> None:
@@ -109,14 +112,11 @@ def _progress(step: int, total: int) -> None:
 
 def generate_joints(args: argparse.Namespace) -> np.ndarray:
     """The motions for ``--prompt``: (S, T, 22, 3)."""
-    from .generate import GenerateRequest, find_generate_fn
+    from .generate import find_generate_fn
 
-    request = GenerateRequest(args.prompt, frames_of(args), args.samples, args.scale, args.steps, args.seed)
-    request.check()
     fn = find_generate_fn(str(args.model) if args.model else "", args.device, worker_python=args.worker_python,
                           in_process=False if args.worker_python else None)  # fmt: skip
-    return fn(request.prompt, request.length, request.samples, request.scale, request.steps, request.seed,
-              _progress)  # fmt: skip
+    return fn(request_of(args), _progress)
 
 
 def _save_npy(path: Path, array: np.ndarray) -> None:
@@ -143,7 +143,7 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
         if given or args.samples != 1:
             raise ValueError(f"{', '.join(given or ['--samples'])}: only for --prompt, not with --joints")
     else:
-        frames_of(args)
+        request_of(args)
     if args.prompt is not None:
         joints = posemath.check_joints(generate_joints(args), name="generated joints")
         name = args.name or args.prompt

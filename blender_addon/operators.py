@@ -14,12 +14,10 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import export, modal, posemath, render
 from .generate import (
-    GenerateRequest,
     GenerationCancelled,
+    GenerationRequest,
     ModelUnavailableError,
-    TimelineRequest,
     find_generate_fn,
-    find_timeline_fn,
     generate_into_scene,
     start_job,
 )
@@ -59,14 +57,15 @@ def _keyer(context: bpy.types.Context):
     return key
 
 
-def settings_request(context: bpy.types.Context) -> GenerateRequest | TimelineRequest:
-    """The panel's settings as a request: one prompt, or the timeline's segments (``Scene.mdd.mode``)."""
+def settings_request(context: bpy.types.Context) -> GenerationRequest:
+    """The panel's settings as the project's one request: one prompt, or the timeline's segments
+    (``Scene.mdd.mode``). Guidance scale and steps are the model's own unless the panel overrides them."""
     s = context.scene.mdd
+    options = {"samples": s.samples, "seed": s.seed, "scale": None if s.use_model_defaults else s.guidance_scale,
+               "steps": None if s.use_model_defaults else s.steps}
     if s.mode == "TIMELINE":
-        return TimelineRequest(timeline_segments(s), samples=s.samples, scale=s.guidance_scale, steps=s.steps,
-                               seed=s.seed, in_place=s.in_place, overlap=s.overlap)  # fmt: skip
-    return GenerateRequest(prompt=s.prompt, length=length_frames(s), samples=s.samples, scale=s.guidance_scale,
-                           steps=s.steps, seed=s.seed, in_place=s.in_place)  # fmt: skip
+        return GenerationRequest(timeline_segments(s), overlap=s.overlap, **options)
+    return GenerationRequest(((s.prompt.strip(), length_frames(s)),), **options)
 
 
 def _backend(context: bpy.types.Context) -> tuple[str, str, str]:
@@ -77,16 +76,15 @@ def _backend(context: bpy.types.Context) -> tuple[str, str, str]:
     return model_dir, getattr(prefs, "device", "CPU"), python
 
 
-def key_generated(context: bpy.types.Context, request: GenerateRequest | TimelineRequest, joints: np.ndarray,
-                  report=None) -> str:  # fmt: skip
+def key_generated(context: bpy.types.Context, request: GenerationRequest, joints: np.ndarray, report=None) -> str:
     """Key finished joints onto the panel's target (or a new rig); returns the message for the report."""
     s = context.scene.mdd
     keyed = generate_into_scene(context.scene, request, lambda *_: joints, target=s.target, keyer=_keyer(context),
-                                report=report)  # fmt: skip
+                                report=report, in_place=s.in_place)  # fmt: skip
     s.target = keyed.obj
     message = f"{len(keyed.actions)} sample(s) keyed on {keyed.obj.name}: {', '.join(a.name for a in keyed.actions)}"
-    if isinstance(request, TimelineRequest):
-        message += f"; {len(request.segments)} segment(s), {request.length} frames, markers at frames " + \
+    if request.markers:
+        message += f"; {len(request.segments)} segment(s), {request.frames} frames, markers at frames " + \
             ", ".join(str(1 + f) for f in request.starts)
     return message
 
@@ -111,8 +109,7 @@ class MDD_OT_generate(bpy.types.Operator):
         model_dir, device, python = _backend(context)
         try:
             request.check()
-            find = find_timeline_fn if isinstance(request, TimelineRequest) else find_generate_fn
-            joints = request.run(find(model_dir, device, worker_python=python))
+            joints = find_generate_fn(model_dir, device, worker_python=python)(request, None)
             self.report({"INFO"}, key_generated(context, request, joints, report=self.report))
         except GenerationCancelled as err:
             self.report({"WARNING"}, str(err))
@@ -144,8 +141,7 @@ class MDD_OT_generate(bpy.types.Operator):
         self._run.close()  # Blender ended the operator (file load, window closed)
 
 
-def _done(context: bpy.types.Context, joints: np.ndarray, *, request: GenerateRequest | TimelineRequest,
-          report) -> str:  # fmt: skip
+def _done(context: bpy.types.Context, joints: np.ndarray, *, request: GenerationRequest, report) -> str:
     return key_generated(context, request, joints, report=report)
 
 

@@ -68,8 +68,11 @@ class MDD_PT_main(bpy.types.Panel):
             layout.prop(s, "length_seconds" if s.length_unit == "SECONDS" else "length_frames")
         col = layout.column(align=True)
         col.prop(s, "samples")
-        col.prop(s, "guidance_scale")
-        col.prop(s, "steps")
+        col.prop(s, "use_model_defaults")
+        sub = col.column(align=True)
+        sub.enabled = not s.use_model_defaults
+        sub.prop(s, "guidance_scale")
+        sub.prop(s, "steps")
         col.prop(s, "seed")
         layout.prop(s, "target")
         if s.target is None:

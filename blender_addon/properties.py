@@ -13,15 +13,14 @@ from bpy.props import (
     StringProperty,
 )
 
+from mdd_core.request import DEFAULT_OVERLAP_TOKENS, MAX_TIMELINE_SECONDS
+
 from .keying import FPS
 
 __all__ = ["MDD_PG_bone_pair", "MDD_PG_segment", "MDD_PG_settings", "MDD_AddonPreferences", "classes",
            "length_frames", "segment_frames", "timeline_segments", "addon_name", "bone_mapping"]  # fmt: skip
 
 MIN_FRAMES, MAX_FRAMES, FRAMES_PER_TOKEN = 40, 196, 4  # SPEC §8: 40..196 frames, a multiple of 4
-# As mdd_core.timeline's MAX_TIMELINE_SECONDS and DEFAULT_OVERLAP_TOKENS: that module needs torch, Blender may lack it
-MAX_TIMELINE_SECONDS = 600.0
-DEFAULT_OVERLAP_TOKENS = 4
 
 
 def addon_name() -> str:
@@ -74,16 +73,21 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
         default="SECONDS",
     )
     length_seconds: FloatProperty(
-        name="Length", description="Motion length in seconds (2 to 9.8 s at 20 fps)",
+        name="Seconds", description="Motion length in seconds (2 to 9.8 s at 20 fps)",
         min=MIN_FRAMES / FPS, max=MAX_FRAMES / FPS, default=4.0, step=20, precision=1, unit="TIME_ABSOLUTE",
     )  # fmt: skip
     length_frames: IntProperty(
         name="Frames", description="Motion length in frames at 20 fps (40 to 196, rounded to a multiple of 4)",
         min=MIN_FRAMES, max=MAX_FRAMES, default=80, step=4,
     )  # fmt: skip
+    use_model_defaults: BoolProperty(
+        name="Model's guidance and steps", default=True,
+        description="Use the guidance scale and sampling steps the model ships with (its model_index.json), as the "
+        "command line does; untick to set them here",
+    )  # fmt: skip
     guidance_scale: FloatProperty(
         name="Guidance", description="Classifier-free guidance scale s (0 = plain conditional sampling)",
-        min=0.0, soft_max=10.0, max=50.0, default=4.0,
+        min=0.0, soft_max=10.0, max=50.0, default=2.5,
     )  # fmt: skip
     samples: IntProperty(name="Samples", description="How many variations to generate", min=1, max=16, default=3)
     seed: IntProperty(name="Seed", description="Random seed; the same seed repeats the result", min=0, default=0)

@@ -2,10 +2,11 @@
 
 ``WorkerClient`` runs ``<python> -m mdd_core.worker`` and turns its stdout into a queue of
 events (a reader thread; ``bpy`` is never touched off the main thread). ``GenerationJob``
-is one generate request on a worker, advanced either by ``poll()`` from a modal operator's
-timer (never blocks) or by ``wait()`` (blocking, for background mode); ``TimelineJob`` is the
-same for a timeline request (several prompts in sequence). A worker is kept alive between
-requests (``shared_worker``) so the model stays loaded.
+is one ``GenerationRequest`` (a prompt or a timeline) on a worker, advanced either by ``poll()``
+from a modal operator's timer (never blocks) or by ``wait()`` (blocking, for background mode). A
+worker is kept alive between requests (``shared_worker``) so the model stays loaded. A worker that
+goes silent (no event for ``PING_AFTER`` s and no answer to a ping within ``DEAD_AFTER`` s more) is
+killed and the job fails with one line; the next request starts a fresh worker.
 """
 
 from __future__ import annotations
@@ -24,19 +25,20 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["WorkerError", "GenerationCancelled", "WorkerClient", "GenerationJob", "TimelineJob", "shared_worker",
+from mdd_core.errors import GenerationCancelled
+from mdd_core.request import GenerationRequest
+
+__all__ = ["WorkerError", "GenerationCancelled", "WorkerClient", "GenerationJob", "shared_worker",
            "close_workers"]  # fmt: skip
 
 _EOF = object()
 TERMINAL = ("done", "failed", "cancelled")
+PING_AFTER = 5.0  # seconds without any event before the job asks the worker whether it is still there
+DEAD_AFTER = 10.0  # seconds a ping may go unanswered: the worker's reader answers at once even mid-generation
 
 
 class WorkerError(RuntimeError):
     """The worker could not start, died, or answered an error."""
-
-
-class GenerationCancelled(RuntimeError):
-    """Generation was cancelled; nothing was produced."""
 
 
 class WorkerClient:
@@ -155,14 +157,23 @@ def close_workers() -> None:
 
 
 class GenerationJob:
-    """One generate request on a worker. States: starting -> loading -> running -> done | failed | cancelled."""
+    """One request on a worker. States: starting -> loading -> running -> done | failed | cancelled.
 
-    def __init__(self, client: WorkerClient, *, prompt: str, length: int, samples: int = 1, scale: float | None = None,
-                 steps: int | None = None, seed: int | None = None, model: str | None = None, device: str = "cpu",
-                 cancel_grace: float = 5.0) -> None:  # fmt: skip
-        self._start(client, {"cmd": "generate", "model": model, "prompt": prompt, "length": length,
-                             "samples": samples, "scale": scale, "steps": steps, "seed": seed, "device": device},
-                    steps or 0, cancel_grace)  # fmt: skip
+    The result carries, besides ``joints``, where each segment starts and ends, its prompts and the
+    window seams (one segment for a single prompt).
+    """
+
+    def __init__(self, client: WorkerClient, request: GenerationRequest, *, model: str | None = None,
+                 device: str = "cpu", cancel_grace: float = 5.0, ping_after: float = PING_AFTER,
+                 dead_after: float = DEAD_AFTER) -> None:  # fmt: skip
+        self.request = request
+        self.segment_starts: list[int] = []
+        self.segment_ends: list[int] = []
+        self.prompts: list[str] = []
+        self.seam_frames: list[int] = []
+        self._ping_after, self._dead_after = ping_after, dead_after
+        self._start(client, {"cmd": "generate", "model": model, "device": device, "request": request.to_json()},
+                    request.steps or 0, cancel_grace)  # fmt: skip
 
     def _start(self, client: WorkerClient, request: dict[str, Any], total: int, cancel_grace: float) -> None:
         self.client = client
@@ -175,7 +186,8 @@ class GenerationJob:
         self.cancel_requested = False
         self._cancel_grace = cancel_grace
         self._kill_at = 0.0
-        self.started = time.monotonic()
+        self.started = self._heard = time.monotonic()
+        self._pinged: float | None = None
         try:
             client.send({"id": self.id, **request})
         except WorkerError as err:
@@ -228,10 +240,22 @@ class GenerationJob:
             if event is None:
                 break
             timeout = 0.0
+            self._heard, self._pinged = time.monotonic(), None
             self._handle(event)
-        if not self.finished and self.cancel_requested and time.monotonic() >= self._kill_at:
+        now = time.monotonic()
+        if not self.finished and self.cancel_requested and now >= self._kill_at:
             self.client.kill()  # it did not stop in time: stop it the hard way
             self._end("cancelled")
+        elif not self.finished and self._pinged is not None and now - self._pinged > self._dead_after:
+            self.client.kill()  # its reader no longer answers: the next request starts a fresh worker
+            self._end("failed", f"the worker ({self.client.python}) stopped answering (no reply to a ping in "
+                                f"{self._dead_after:g} s); it was stopped, and the next Generate starts a new one")
+        elif not self.finished and self._pinged is None and now - self._heard > self._ping_after:
+            self._pinged = now
+            try:
+                self.client.send({"cmd": "ping", "id": self.id})
+            except WorkerError as err:
+                self._end("cancelled" if self.cancel_requested else "failed", str(err))
         return self.state
 
     def _handle(self, event: dict[str, Any]) -> None:
@@ -268,6 +292,10 @@ class GenerationJob:
     def _read(self, data: Any) -> None:
         """Take what this job needs from the result's arrays (``KeyError`` for a missing one)."""
         self.joints = np.array(data["joints"])
+        self.segment_starts = [int(f) for f in data["segment_starts"]]
+        self.segment_ends = [int(f) for f in data["segment_ends"]]
+        self.prompts = [str(p) for p in data["prompts"]]
+        self.seam_frames = [int(f) for f in data["seam_frames"]]
 
     def wait(self, callback: Callable[[int, int], object] | None = None, timeout: float | None = None) -> np.ndarray:
         """Block until the end; ``callback(step, total)`` on progress (False cancels). Returns the joints."""
@@ -287,31 +315,3 @@ class GenerationJob:
         if self.state == "failed":
             raise WorkerError(self.error)
         return self.joints
-
-
-class TimelineJob(GenerationJob):
-    """One timeline request (``segments`` = ``[(prompt, seconds), ...]``) on a worker; as ``GenerationJob``.
-
-    The result adds ``segment_starts``, ``segment_ends`` (frames, end exclusive), ``prompts`` and
-    ``seam_frames``. ``total`` is the steps of all windows once the first progress event says so.
-    """
-
-    def __init__(self, client: WorkerClient, *, segments: list[tuple[str, float]], samples: int = 1,
-                 scale: float | None = None, steps: int | None = None, seed: int | None = None,
-                 overlap: int | None = None, model: str | None = None, device: str = "cpu",
-                 cancel_grace: float = 5.0) -> None:  # fmt: skip
-        self.segment_starts: list[int] = []
-        self.segment_ends: list[int] = []
-        self.prompts: list[str] = []
-        self.seam_frames: list[int] = []
-        pairs = [[str(prompt), float(seconds)] for prompt, seconds in segments]
-        self._start(client, {"cmd": "timeline", "model": model, "segments": pairs, "samples": samples,
-                             "scale": scale, "steps": steps, "seed": seed, "overlap": overlap, "device": device},
-                    steps or 0, cancel_grace)  # fmt: skip
-
-    def _read(self, data: Any) -> None:
-        super()._read(data)
-        self.segment_starts = [int(f) for f in data["segment_starts"]]
-        self.segment_ends = [int(f) for f in data["segment_ends"]]
-        self.prompts = [str(p) for p in data["prompts"]]
-        self.seam_frames = [int(f) for f in data["seam_frames"]]

@@ -31,3 +31,7 @@ class CheckpointError(MDDError, ValueError):
 
 class DatasetError(MDDError, ValueError):
     """A dataset folder does not follow the HumanML3D layout or its ``dataset.json``."""
+
+
+class GenerationCancelled(MDDError):
+    """A generation was cancelled (its progress callback returned False, or the user asked); nothing was produced."""

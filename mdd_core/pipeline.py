@@ -1,7 +1,7 @@
 """``MDDPipeline``: VQ-VAE + HSA text encoder + denoiser + schedule, composed as diffusers does (STYLE §1).
 
     pipe = MDDPipeline.from_pretrained()  # the embedded model in assets/, or a local folder
-    out = pipe("a person walks forward", length=120, samples=4, scale=2.5, steps=100, seed=0)
+    out = pipe("a person walks forward", frames=120, samples=4, scale=2.5, steps=100, seed=0)
     out.joints  # (4, 120, 22, 3) metres, Y up
 
 ``__call__`` validates every argument first (``ValueError`` naming it), runs the text encoder once
@@ -25,7 +25,6 @@ checked against them, never imported from the file.
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import secrets
 from collections.abc import Callable, Sequence
@@ -37,15 +36,27 @@ import torch
 from tqdm import tqdm
 
 from mdd_core import __version__
+from mdd_core.assets import DEFAULT_MODEL_DIR
 from mdd_core.config import atomic_write_text
 from mdd_core.diffusion.denoiser import Denoiser
-from mdd_core.diffusion.sampling import GUIDANCE_RULES, sample_tokens
+from mdd_core.diffusion.sampling import sample_tokens
 from mdd_core.diffusion.schedule import MaskReplaceSchedule
-from mdd_core.errors import CheckpointError, MDDError
+from mdd_core.errors import CheckpointError, GenerationCancelled
 from mdd_core.representation import features_to_joints
+from mdd_core.request import ModelLimits
 from mdd_core.skeleton import get_skeleton
 from mdd_core.text.hsa import HSAConfig, HSATextEncoder
 from mdd_core.training.checkpoint import atomic_folder, load_module_state, read_json
+from mdd_core.validation import (
+    GUIDANCE_RULES,
+    check_length,
+    check_prompts,
+    check_samples,
+    check_scale,
+    check_seed,
+    check_steps,
+    frames_from_seconds,
+)
 from mdd_core.vq.model import VQVAE
 
 INDEX_NAME = "model_index.json"
@@ -59,12 +70,8 @@ COMPONENTS: dict[str, tuple[str, str]] = {
     "denoiser": ("mdd_core.diffusion.denoiser", "Denoiser"),
     "schedule": ("mdd_core.diffusion.schedule", "MaskReplaceSchedule"),
 }
+OUTPUT_TYPES = ("joints", "tokens")
 DEFAULT_SCALE = 2.5  # the paper does not publish its s (R§7); issue 9 tunes it and stores it in model_index.json
-MAX_SAMPLES = 64  # per prompt
-
-
-class GenerationCancelled(MDDError):
-    """The progress callback returned False: generation stopped, nothing was produced."""
 
 
 @dataclasses.dataclass
@@ -76,8 +83,8 @@ class MDDOutput:
     """
 
     tokens: torch.Tensor  # (S, N) long, N = frames / 4
-    features: np.ndarray  # (S, T, D) float32, de-normalised HumanML3D features
-    joints: np.ndarray  # (S, T, J, 3) float32, metres, Y up (features_to_joints)
+    features: np.ndarray | None  # (S, T, D) float32, de-normalised HumanML3D features (None: output_type "tokens")
+    joints: np.ndarray | None  # (S, T, J, 3) float32, metres, Y up (features_to_joints)
     lengths: np.ndarray  # (S,) int64 frames
     prompts: list[str]  # (S,) the prompt of each row
     seed: int
@@ -90,87 +97,6 @@ class MDDOutput:
         """(features (T_i, D), joints (T_i, J, 3)) of row ``i``, cut to its length."""
         n = int(self.lengths[i])
         return self.features[i, :n], self.joints[i, :n]
-
-
-# ---------------------------------------------------------------------------
-# Argument checks (shared with the CLI, which names its own flags)
-# ---------------------------------------------------------------------------
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
-
-
-def check_length(frames: Any, min_frames: int = 40, max_frames: int = 196, frames_per_token: int = 4,
-                 name: str = "length") -> int:
-    """``frames`` as an int, or ValueError naming ``name``: min..max frames and a multiple of the token size."""
-    if not _is_int(frames):
-        raise ValueError(f"{name} must be a whole number of frames, got {frames!r}")
-    frames = int(frames)
-    if not min_frames <= frames <= max_frames or frames % frames_per_token:
-        raise ValueError(f"{name} must be {min_frames}..{max_frames} frames and a multiple of {frames_per_token}, "
-                         f"got {frames}")
-    return frames
-
-
-def frames_from_seconds(seconds: Any, fps: float = 20.0, min_frames: int = 40, max_frames: int = 196,
-                        frames_per_token: int = 4, name: str = "seconds") -> int:
-    """Seconds -> frames, rounded to the nearest multiple of the token size (6.0 s at 20 fps -> 120)."""
-    lo, hi = min_frames / fps, max_frames / fps
-    if not _is_number(seconds) or not math.isfinite(float(seconds)) or not lo <= float(seconds) <= hi:
-        raise ValueError(f"{name} must be {lo:g}..{hi:g} seconds ({min_frames}..{max_frames} frames at {fps:g} fps), "
-                         f"got {seconds!r}")
-    frames = int(round(float(seconds) * fps / frames_per_token)) * frames_per_token
-    return min(max(frames, min_frames + (-min_frames) % frames_per_token), max_frames - max_frames % frames_per_token)
-
-
-def check_samples(samples: Any, name: str = "samples") -> int:
-    if not _is_int(samples) or not 1 <= int(samples) <= MAX_SAMPLES:
-        raise ValueError(f"{name} must be a whole number 1..{MAX_SAMPLES}, got {samples!r}")
-    return int(samples)
-
-
-def check_scale(scale: Any, name: str = "scale") -> float:
-    if not _is_number(scale) or not math.isfinite(float(scale)) or float(scale) < 0:
-        raise ValueError(f"{name} (the guidance scale s) must be a finite number >= 0, got {scale!r}")
-    return float(scale)
-
-
-def check_steps(steps: Any, num_timesteps: int, name: str = "steps") -> int:
-    if not _is_int(steps) or not 1 <= int(steps) <= num_timesteps:
-        raise ValueError(f"{name} must be a whole number 1..{num_timesteps}, got {steps!r}")
-    return int(steps)
-
-
-def check_seed(seed: Any, name: str = "seed") -> int:
-    if not _is_int(seed) or not 0 <= int(seed) < 2**63:
-        raise ValueError(f"{name} must be a whole number 0..2**63-1, got {seed!r}")
-    return int(seed)
-
-
-def check_prompts(prompt: Any, name: str = "prompt") -> list[str]:
-    prompts = [prompt] if isinstance(prompt, str) else prompt
-    if not isinstance(prompts, Sequence) or not prompts or not all(isinstance(p, str) for p in prompts):
-        raise ValueError(f"{name} must be a non-empty string (or a list of them), got {prompt!r}")
-    for i, p in enumerate(prompts):
-        if not p.strip():
-            where = name if isinstance(prompt, str) else f"{name}[{i}]"
-            raise ValueError(f"{where} is empty; describe the motion, e.g. 'a person walks forward'")
-    return [p.strip() for p in prompts]
-
-
-# ---------------------------------------------------------------------------
-# Atomic folder trees
-# ---------------------------------------------------------------------------
-
-
-
-
-DEFAULT_MODEL_DIR = Path(__file__).resolve().parent.parent / "assets" / "default_model"
 
 
 # ---------------------------------------------------------------------------
@@ -211,6 +137,12 @@ class MDDPipeline:
             module.to(device)
         return self
 
+    @property
+    def limits(self) -> ModelLimits:
+        """What this pipeline accepts (the same figures ``ModelLimits.from_model_folder`` reads from its files)."""
+        return ModelLimits(fps=self.fps, frames_per_token=self.frames_per_token, min_frames=self.min_frames,
+                           window_frames=self.max_frames, num_timesteps=self.schedule.num_timesteps)
+
     def set_progress_bar_config(self, **kwargs: Any) -> None:
         """tqdm options for the sampling bar, e.g. ``disable=True`` (diffusers' name)."""
         self._progress = dict(kwargs)
@@ -221,10 +153,10 @@ class MDDPipeline:
         """Seconds -> frames this pipeline accepts (nearest multiple of 4; ValueError naming ``seconds``)."""
         return frames_from_seconds(seconds, self.fps, self.min_frames, self.max_frames, self.frames_per_token)
 
-    def _lengths(self, length: Any, seconds: Any, n_prompts: int) -> list[int]:
-        if (length is None) == (seconds is None):
-            raise ValueError("give exactly one of length (frames) and seconds")
-        name, values = ("length", length) if seconds is None else ("seconds", seconds)
+    def _lengths(self, frames: Any, seconds: Any, n_prompts: int) -> list[int]:
+        if (frames is None) == (seconds is None):
+            raise ValueError("give exactly one of frames and seconds")
+        name, values = ("frames", frames) if seconds is None else ("seconds", seconds)
         many = isinstance(values, Sequence | np.ndarray) and not isinstance(values, str)
         values = list(values) if many else [values] * n_prompts
         if len(values) != n_prompts:
@@ -257,16 +189,16 @@ class MDDPipeline:
             out.append(t.to(dtype))
         return out[0], out[1]
 
-    def __call__(self, prompt: str | Sequence[str], length: int | Sequence[int] | None = None, samples: int = 1,
+    def __call__(self, prompt: str | Sequence[str], frames: int | Sequence[int] | None = None, samples: int = 1,
                  scale: float | None = None, steps: int | None = None, seed: int | None = None,
                  callback: Callable[[int, int], bool | None] | None = None, fixed_tokens: Any = None,
                  fixed_mask: Any = None, *, seconds: float | Sequence[float] | None = None,
-                 guidance: str | None = None) -> MDDOutput:
+                 guidance: str | None = None, output_type: str = "joints") -> MDDOutput:
         """Generate ``samples`` motions per prompt.
 
         Args:
             prompt: a description, or a list of them (each gets ``samples`` rows).
-            length: frames (min..max of the skeleton, 40..196 for SMPL-22, a multiple of 4), one for
+            frames: the length (min..max of the skeleton, 40..196 for SMPL-22, a multiple of 4), one for
                 all prompts or one per prompt. Or give ``seconds`` instead (rounded to a multiple of 4 frames).
             samples: motions per prompt, 1..64.
             scale: guidance scale s of paper eq. 8 (0 = plain conditional sampling); default: the model's.
@@ -276,9 +208,13 @@ class MDDPipeline:
                 (``GenerationCancelled``).
             fixed_tokens, fixed_mask: (N,) or (S, N) tokens kept fixed (N = frames / 4): editing, in-betweening.
             guidance: "probability" (paper eq. 8) or "log" (VQ-Diffusion's rule).
+            output_type: "joints" (decoded: features and joints) or "tokens" (no decoding: the timeline
+                decodes all of its windows' tokens at once).
         """
+        if output_type not in OUTPUT_TYPES:
+            raise ValueError(f"output_type must be one of {OUTPUT_TYPES}, got {output_type!r}")
         prompts = check_prompts(prompt)
-        lengths = self._lengths(length, seconds, len(prompts))
+        lengths = self._lengths(frames, seconds, len(prompts))
         samples = check_samples(samples)
         scale = check_scale(self.sampling["scale"] if scale is None else scale)
         steps = check_steps(self.sampling["steps"] if steps is None else steps, self.schedule.num_timesteps)
@@ -302,13 +238,17 @@ class MDDPipeline:
             generator = torch.Generator().manual_seed(seed)  # CPU noise: the same draws on any device
             tokens = self._sample(cond, null, row_tokens, scale, steps, generator, fixed_tokens, fixed_mask,
                                   guidance, callback)
-            features = self._decode(tokens, row_frames)
+            features = self._decode(tokens, row_frames) if output_type == "joints" else None
+        lengths = np.asarray(row_frames, dtype=np.int64)
+        row_prompts = [p for p in prompts for _ in range(samples)]
+        if features is None:
+            return MDDOutput(tokens=tokens.cpu(), features=None, joints=None, lengths=lengths, prompts=row_prompts,
+                             seed=seed, fps=self.fps)
         joints = np.zeros(features.shape[:2] + (self.skeleton.num_joints, 3), dtype=np.float32)
         for i, n in enumerate(row_frames):
             joints[i, :n] = features_to_joints(features[i, :n], self.skeleton)
-        return MDDOutput(tokens=tokens.cpu(), features=features, joints=joints,
-                         lengths=np.asarray(row_frames, dtype=np.int64),
-                         prompts=[p for p in prompts for _ in range(samples)], seed=seed, fps=self.fps)
+        return MDDOutput(tokens=tokens.cpu(), features=features, joints=joints, lengths=lengths, prompts=row_prompts,
+                         seed=seed, fps=self.fps)
 
     def _sample(self, cond, null, row_tokens, scale, steps, generator, fixed_tokens, fixed_mask, guidance,
                 callback) -> torch.Tensor:
@@ -360,12 +300,6 @@ class MDDPipeline:
             self.schedule.save_pretrained(tmp / "schedule")
             atomic_write_text(tmp / INDEX_NAME, json.dumps(self.model_index(), indent=2) + "\n")
 
-    def timeline(self, segments, **kwargs):  # noqa: ANN001, ANN201 - see mdd_core.timeline
-        """Chained generation over ``[(prompt, seconds), ...]``: :func:`mdd_core.timeline.generate_timeline`."""
-        from mdd_core.timeline import generate_timeline
-
-        return generate_timeline(self, segments, **kwargs)
-
     @classmethod
     def from_pretrained(cls, folder: str | os.PathLike | None = None, device: str | torch.device = "cpu", *,
                         text_backbone: str | None = None) -> MDDPipeline:
@@ -392,6 +326,44 @@ class MDDPipeline:
         except (ValueError, KeyError, TypeError) as exc:
             raise CheckpointError(f"{index_path}: {exc}") from None
         return pipe.to(device)
+
+
+_CACHE: dict[tuple[str, str], MDDPipeline] = {}
+
+
+def cached_pipeline(model: str | os.PathLike | None = None, device: str = "cpu") -> MDDPipeline:
+    """The pipeline of a folder (None: the embedded default model) on a device, loaded once per process and kept:
+    the worker and the add-on's in-process path share it. ValueError for a bad device, CheckpointError for a bad
+    folder; the progress bar is off (front ends report progress themselves)."""
+    if model is not None and not isinstance(model, str | os.PathLike):
+        raise ValueError(f"model must be a folder path or None, got {model!r}")
+    folder = Path(model).expanduser() if model else DEFAULT_MODEL_DIR
+    dev = torch_device(device)
+    key = (str(folder.resolve()), str(dev))
+    if key not in _CACHE:
+        if not (folder / INDEX_NAME).is_file():
+            what = "the embedded default model is missing" if not model else "not a pipeline folder"
+            raise CheckpointError(f"{folder / INDEX_NAME}: {what} (model_index.json not found)")
+        pipe = MDDPipeline.from_pretrained(folder, device=dev)
+        pipe.set_progress_bar_config(disable=True)
+        _CACHE[key] = pipe
+    return _CACHE[key]
+
+
+def torch_device(device: Any) -> torch.device:
+    """``"cpu"``, ``"cuda"`` (or ``"gpu"``), ``"cuda:N"`` as a torch device this process can use, or ValueError."""
+    if not isinstance(device, str):
+        raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
+    name = "cuda" if device.lower() in ("gpu", "cuda") else device.lower()
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"device {device!r}: expected 'cpu', 'cuda' or 'cuda:N'") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: torch {torch.__version__} in this Python sees no CUDA GPU; use 'cpu'")
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {device!r}: expected 'cpu', 'cuda' or 'cuda:N'")
+    return dev
 
 
 def _load_text_encoder(folder: Path, backbone: str | None) -> HSATextEncoder:

@@ -1,7 +1,11 @@
-"""Motion beyond one window: a prompt timeline generated window by window (issue 10).
+"""Running a ``GenerationRequest``: its segments generated window by window (issue 10, issue 17).
 
-    out = generate_timeline(pipe, [("a person walks forward", 10), ("a person jumps", 5),
-                                   ("a person sits down", 15)], samples=2, seed=0)
+This is the one way from a request to motion for every front end (CLI, worker, add-on, Python); a
+single prompt is a one-segment request, generated as one window when it fits in one.
+
+    request = GenerationRequest.from_segments([("a person walks forward", 10), ("a person jumps", 5),
+                                               ("a person sits down", 15)], samples=2, seed=0)
+    out = run_request(pipe, request)
     out.joints            # (2, 600, 22, 3) metres, Y up, one root trajectory over the 30 s
     out.segment_starts    # [0, 200, 300] frames: where each prompt begins (Blender markers)
     out.seams             # per sample, physics.seam_statistics at every window seam
@@ -23,8 +27,9 @@ How it works:
   linearly over the overlap) is kept for comparison (``benchmarks/seams.py``).
 * **One root.** The joints come from ``features_to_joints`` over the whole timeline, so the root
   (yaw and position, accumulated from the features' velocities) continues across windows.
-* **Seeds.** Window ``k`` samples with a seed derived from ``(seed, k)``: the same seed repeats the
-  whole timeline bit for bit.
+* **Seeds.** Window 0 samples with the request's seed (so a one-window request is exactly
+  ``pipe(prompt, frames, seed=seed)``), window ``k > 0`` with a seed derived from ``(seed, k)``: the
+  same seed repeats the whole timeline bit for bit.
 
 ``seams`` compares joint speed and acceleration at each seam (the first new frame of a window) with
 the frames inside the windows (``physics.seam_statistics``); ``jumps`` lists the visible ones.
@@ -33,11 +38,9 @@ the frames inside the windows (``physics.seam_statistics``); ``jumps`` lists the
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import secrets
-from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -45,25 +48,9 @@ import torch
 
 from mdd_core.evaluation.physics import SeamStatistics, seam_statistics
 from mdd_core.representation import features_to_joints
+from mdd_core.request import DEFAULT_OVERLAP_TOKENS, GenerationRequest, Segment
 
-MAX_TIMELINE_SECONDS = 600.0  # ten minutes: 12,000 frames at 20 fps, ~270 windows
-DEFAULT_OVERLAP_TOKENS = 4  # 16 frames = 0.8 s of context fixed at each window's start
 DECODE_MODES = ("whole", "crossfade")
-_FRAME_TOLERANCE = 1e-3  # frames: seconds * fps this close to a whole token count is exact (float32 from Blender)
-
-
-@dataclasses.dataclass(frozen=True)
-class Segment:
-    """One prompt of the timeline and where it lies, in frames (end exclusive)."""
-
-    prompt: str
-    seconds: float
-    start_frame: int
-    end_frame: int
-
-    @property
-    def frames(self) -> int:
-        return self.end_frame - self.start_frame
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,8 +81,8 @@ class Window:
 
 
 @dataclasses.dataclass
-class TimelineOutput:
-    """A generated timeline: ``samples`` rows, every row ``total_frames`` long (no padding)."""
+class GenerationResult:
+    """A generated request: ``samples`` rows, every row ``total_frames`` long (no padding)."""
 
     tokens: torch.Tensor  # (S, N) long, the timeline's tokens
     features: np.ndarray  # (S, T, D) float32, de-normalised features
@@ -160,116 +147,6 @@ def _finite(row: dict[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------
-# Segments: checks and parsing (no model needed: the add-on validates with these)
-# ---------------------------------------------------------------------------
-
-
-def _label(i: int, prompt: Any, seconds: Any) -> str:
-    text = prompt if isinstance(prompt, str) else repr(prompt)
-    if len(text) > 40:
-        text = text[:37] + "..."
-    return f"segment {i + 1} ({text!r}, {seconds!r} s)"
-
-
-def _pair(i: int, item: Any) -> tuple[Any, Any]:
-    if isinstance(item, Segment):
-        return item.prompt, item.seconds
-    if isinstance(item, Mapping):
-        unknown = sorted(set(item) - {"prompt", "seconds"})
-        if unknown or "prompt" not in item or "seconds" not in item:
-            raise ValueError(f"segment {i + 1}: expected keys 'prompt' and 'seconds', got {sorted(item)}")
-        return item["prompt"], item["seconds"]
-    if isinstance(item, Sequence) and not isinstance(item, str) and len(item) == 2:
-        return item[0], item[1]
-    raise ValueError(f"segment {i + 1}: expected (prompt, seconds), got {item!r}")
-
-
-def check_segments(segments: Any, fps: float = 20.0, *, min_frames: int = 40, frames_per_token: int = 4,
-                   max_seconds: float = MAX_TIMELINE_SECONDS) -> list[Segment]:
-    """``(prompt, seconds)`` pairs (or ``{"prompt", "seconds"}`` mappings) -> segments laid end to end.
-
-    ValueError naming the segment (1-based) when a prompt is empty, a duration is not a number, is
-    shorter than ``min_frames`` or is not a whole number of tokens, or the total exceeds ``max_seconds``.
-    """
-    if isinstance(segments, str | Mapping) or not isinstance(segments, Sequence) or not segments:
-        raise ValueError(f"segments must be a non-empty list of (prompt, seconds), got {segments!r}")
-    token_s = frames_per_token / fps
-    out: list[Segment] = []
-    start = 0
-    for i, item in enumerate(segments):
-        prompt, seconds = _pair(i, item)
-        where = _label(i, prompt, seconds)
-        if not isinstance(prompt, str) or not prompt.strip():
-            raise ValueError(f"{where}: the prompt is empty; describe the motion, e.g. 'a person walks forward'")
-        if isinstance(seconds, bool) or not isinstance(seconds, int | float | np.integer | np.floating) \
-                or not math.isfinite(float(seconds)):
-            raise ValueError(f"{where}: the duration must be a number of seconds")
-        exact = float(seconds) * fps
-        frames = int(round(exact / frames_per_token)) * frames_per_token
-        if exact < min_frames - _FRAME_TOLERANCE:
-            raise ValueError(f"{where}: shorter than the model's minimum of {min_frames / fps:g} s "
-                             f"({min_frames} frames at {fps:g} fps)")
-        if abs(exact - frames) > _FRAME_TOLERANCE:
-            lo = max(math.floor(exact / frames_per_token) * frames_per_token, min_frames)
-            raise ValueError(f"{where}: {exact:g} frames is not a whole number of {frames_per_token}-frame tokens "
-                             f"({token_s:g} s); use {lo / fps:g} or {(lo + frames_per_token) / fps:g} s")
-        out.append(Segment(prompt.strip(), float(seconds), start, start + frames))
-        start += frames
-    if start / fps > max_seconds + 1e-9:
-        raise ValueError(f"segments: the timeline is {start / fps:g} s; at most {max_seconds:g} s")
-    return out
-
-
-def parse_segment(text: str) -> tuple[str, float]:
-    """``"a person jumps:5"`` -> ``("a person jumps", 5.0)`` (split at the last colon)."""
-    prompt, sep, seconds = text.rpartition(":")
-    try:
-        value = float(seconds)
-    except ValueError:
-        value = None
-    if not sep or value is None:
-        raise ValueError(f"timeline segment {text!r}: expected PROMPT:SECONDS, e.g. 'a person jumps:5'")
-    return prompt.strip(), value
-
-
-def read_segments(path: str | Path) -> list[tuple[str, float]]:
-    """Segments from a file: JSON (a list of ``{"prompt", "seconds"}`` or ``[prompt, seconds]``) or
-    text/TSV (one ``PROMPT<TAB>SECONDS`` or ``PROMPT:SECONDS`` per line; blank lines and ``#`` comments
-    skipped). Errors name the file (and the line)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read the timeline file ({exc.__class__.__name__})") from None
-    if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
-        if not isinstance(data, list):
-            raise ValueError(f"{path}: expected a JSON list of segments")
-        try:
-            return [_pair(i, item) for i, item in enumerate(data)]
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
-    out = []
-    for n, line in enumerate(text.splitlines(), 1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        if "\t" in line:
-            prompt, _, seconds = line.rpartition("\t")
-            line = f"{prompt}:{seconds}"
-        try:
-            out.append(parse_segment(line))
-        except ValueError as exc:
-            raise ValueError(f"{path}:{n}: {exc}") from None
-    if not out:
-        raise ValueError(f"{path}: no segments (one PROMPT<TAB>SECONDS per line)")
-    return out
-
-
-# ---------------------------------------------------------------------------
 # Windows
 # ---------------------------------------------------------------------------
 
@@ -301,7 +178,9 @@ def plan_windows(segment_tokens: Sequence[int], overlap_tokens: int, max_tokens:
 
 
 def window_seed(seed: int, index: int) -> int:
-    """The seed of window ``index``: independent streams from one user seed."""
+    """The seed of window ``index``: the user's own for the first, independent streams for the others."""
+    if index == 0:
+        return int(seed)
     return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
@@ -360,40 +239,29 @@ def timeline_seams(joints: np.ndarray, seam_frames: Sequence[int], fps: float) -
 # ---------------------------------------------------------------------------
 
 
-def generate_timeline(pipe, segments: Any, samples: int = 1, scale: float | None = None, steps: int | None = None,
-                      seed: int | None = None, overlap_tokens: int = DEFAULT_OVERLAP_TOKENS,
-                      callback: Callable[[int, int], bool | None] | None = None, *, guidance: str | None = None,
-                      decode: str = "whole") -> TimelineOutput:
-    """Generate ``samples`` motions following ``segments`` = ``[(prompt, seconds), ...]`` (module docstring).
+def run_request(pipe, request: GenerationRequest, callback: Callable[[int, int], bool | None] | None = None, *,
+                decode: str = "whole") -> GenerationResult:
+    """Generate ``request`` with ``pipe`` (an ``MDDPipeline``); everything is checked before the first step.
 
-    Args:
-        pipe: an ``MDDPipeline``.
-        segments: ``(prompt, seconds)`` pairs; each at least 2 s and a multiple of 0.2 s (at 20 fps).
-        samples, scale, steps, guidance: as ``MDDPipeline.__call__`` (the same for every window).
-        seed: repeats the timeline; None draws one (returned in ``TimelineOutput.seed``).
-        overlap_tokens: tokens (4 frames each) of each window fixed to the previous window's end.
-        callback: ``callback(step, total)`` over all windows' steps; returning False cancels
-            (``GenerationCancelled``, nothing returned).
-        decode: ``"whole"`` (one decoding pass, the default) or ``"crossfade"``.
+    ``callback(step, total)`` counts the steps of all windows; returning False cancels
+    (``GenerationCancelled``, nothing returned). ``decode``: ``"whole"`` (one decoding pass, the default)
+    or ``"crossfade"`` (each window alone, blended over the overlap; for comparison).
     """
-    from mdd_core import pipeline as P
-
-    fpt = pipe.frames_per_token
-    parts = check_segments(segments, pipe.fps, min_frames=pipe.min_frames, frames_per_token=fpt)
-    P.check_samples(samples)
-    if scale is not None:
-        P.check_scale(scale)
-    steps = P.check_steps(pipe.sampling["steps"] if steps is None else steps, pipe.schedule.num_timesteps)
-    seed = secrets.randbits(63) if seed is None else P.check_seed(seed)
-    if isinstance(overlap_tokens, bool) or not isinstance(overlap_tokens, int | np.integer):
-        raise ValueError(f"overlap_tokens must be a whole number of tokens, got {overlap_tokens!r}")
+    if not isinstance(request, GenerationRequest):
+        raise ValueError(f"request must be a GenerationRequest, got {type(request).__name__}")
+    request.check(pipe.limits)
     if decode not in DECODE_MODES:
         raise ValueError(f"decode must be one of {DECODE_MODES}, got {decode!r}")
     if callback is not None and not callable(callback):
         raise ValueError(f"callback must be callable, got {callback!r}")
+    fpt, samples = pipe.frames_per_token, request.samples
+    parts = [Segment(p, n / pipe.fps, start, start + n)
+             for (p, n), start in zip(request.segments, request.starts, strict=True)]
     _check_prompt_lengths(pipe, parts)
-    windows = plan_windows([s.frames // fpt for s in parts], int(overlap_tokens), pipe.max_frames // fpt,
-                           pipe.min_frames // fpt)
+    steps = pipe.sampling["steps"] if request.steps is None else request.steps
+    seed = secrets.randbits(63) if request.seed is None else request.seed
+    overlap = DEFAULT_OVERLAP_TOKENS if request.overlap is None else int(request.overlap)
+    windows = plan_windows([s.frames // fpt for s in parts], overlap, pipe.max_frames // fpt, pipe.min_frames // fpt)
 
     total = steps * len(windows)
     generated: list[torch.Tensor] = []
@@ -409,17 +277,17 @@ def generate_timeline(pipe, segments: Any, samples: int = 1, scale: float | None
         if callback is not None:
             offset = w.index * steps
             on_step = lambda i, n, offset=offset: callback(offset + i, total)  # noqa: E731
-        out = pipe(parts[w.segment].prompt, length=w.tokens * fpt, samples=samples, scale=scale, steps=steps,
+        out = pipe(parts[w.segment].prompt, w.tokens * fpt, samples=samples, scale=request.scale, steps=steps,
                    seed=window_seed(seed, w.index), callback=on_step, fixed_tokens=fixed_tokens,
-                   fixed_mask=fixed_mask, guidance=guidance)
+                   fixed_mask=fixed_mask, guidance=request.guidance, output_type="tokens")
         generated.append(out.tokens)
         so_far = torch.cat([so_far, out.tokens[:, w.overlap:]], dim=1)
 
     features = decode_timeline(pipe.vq_vae, windows, generated, decode)
     joints = features_to_joints(features, pipe.skeleton).astype(np.float32)
-    result = TimelineOutput(tokens=so_far, features=features, joints=joints, segments=parts, windows=windows,
-                            window_tokens=generated, seams=[], seed=seed, fps=pipe.fps, frames_per_token=fpt,
-                            overlap_tokens=int(overlap_tokens), decode=decode)
+    result = GenerationResult(tokens=so_far, features=features, joints=joints, segments=parts, windows=windows,
+                              window_tokens=generated, seams=[], seed=seed, fps=pipe.fps, frames_per_token=fpt,
+                              overlap_tokens=overlap, decode=decode)
     result.seams = timeline_seams(joints, result.seam_frames, pipe.fps)
     return result
 
@@ -430,5 +298,6 @@ def _check_prompt_lengths(pipe, segments: list[Segment]) -> None:
     counts = [len(ids) for ids in pipe.text_encoder.tokenizer(prompts)["input_ids"]]
     for i, (s, n) in enumerate(zip(segments, counts, strict=True)):
         if n > pipe.text_encoder.max_tokens:
-            raise ValueError(f"{_label(i, s.prompt, s.seconds)}: the prompt has {n} tokens; the text encoder "
-                             f"accepts at most {pipe.text_encoder.max_tokens}")
+            where = "prompt" if len(segments) == 1 else f"segment {i + 1} ({s.prompt[:37]!r})"
+            raise ValueError(f"{where}: the prompt has {n} tokens; the text encoder accepts at most "
+                             f"{pipe.text_encoder.max_tokens}")

@@ -4,41 +4,40 @@
 
 Requests, one JSON object per line on stdin::
 
-    {"id": "a1", "cmd": "generate", "model": "/path/to/pipeline" | null, "prompt": "a person walks",
-     "length": 120, "samples": 3, "scale": 2.5 | null, "steps": 100 | null, "seed": 0 | null,
-     "device": "cpu" | "cuda"}
-    {"id": "t1", "cmd": "timeline", "model": ..., "segments": [["a person walks forward", 10], ["a person jumps", 5]],
-     "samples": 2, "scale": ..., "steps": ..., "seed": ..., "overlap": 4 | null, "device": ...}
+    {"id": "a1", "cmd": "generate", "model": "/path/to/pipeline" | null, "device": "cpu" | "cuda",
+     "request": {"segments": [["a person walks", 120]], "samples": 3, "scale": 2.5 | null,
+                 "steps": 100 | null, "seed": 0 | null, "overlap": 4 | null, "guidance": null}}
     {"cmd": "cancel"}            every request received so far (or {"cmd": "cancel", "id": "a1"}: that one)
+    {"cmd": "ping", "id": ...}   answered at once with {"event": "pong"} (the client's liveness check)
     {"cmd": "shutdown"}          cancel what is pending, remove the results folder, exit 0 (end of stdin does the same)
+
+``request`` is a ``mdd_core.request.GenerationRequest`` as ``to_json`` writes it: segments of
+``[prompt, frames]`` end to end (one segment for one prompt; frames at the model's fps, at least its
+minimum and a whole number of tokens); ``null`` scale/steps/overlap/guidance use the model's defaults;
+a ``null`` seed draws one (returned). ``model: null`` is the embedded default model.
 
 Replies, one JSON object per line on stdout (``id`` echoes the request's)::
 
-    {"event": "ready", "protocol": 2, "pid": ..., "mdd_version": ..., "torch": ..., "cuda": false}
+    {"event": "ready", "protocol": 3, "pid": ..., "mdd_version": ..., "torch": ..., "cuda": false}
     {"event": "progress", "id": "a1", "step": 3, "total": 100}
-    {"event": "result", "id": "a1", "path": ".../result-0001.npz", "seed": 0, "samples": 3, "frames": 120}
-    {"event": "result", "id": "t1", "path": ..., "seed": 0, "samples": 2, "frames": 300, "segments": 2, "windows": 3}
+    {"event": "result", "id": "a1", "path": ".../result-0001.npz", "seed": 0, "samples": 3, "frames": 120,
+     "segments": 1, "windows": 1}
     {"event": "error", "id": "a1", "message": "one line"}
     {"event": "cancelled", "id": "a1"}
 
-``model: null`` is the embedded default model (``assets/default_model``); ``length`` is in
-frames; ``null`` scale/steps use the model's defaults; a ``null`` seed draws one (returned).
-A result is a ``.npz`` in this worker's temporary folder holding ``joints`` (S, T, 22, 3),
-``features`` (S, T, D), ``lengths`` (S,) and ``fps`` (a scalar).
+A result is a ``.npz`` in this worker's temporary folder holding ``joints`` (S, T, 22, 3), ``features``
+(S, T, D), ``lengths`` (S,), ``fps`` (a scalar), ``segment_starts`` and ``segment_ends`` (frames, end
+exclusive), ``prompts`` (one per segment) and ``seam_frames`` (the first new frame of every window after
+the first). Progress counts the steps of all windows. The reader of a result deletes it; the folder and
+anything left in it go when the worker exits, is terminated (SIGTERM, SIGHUP) or, after a SIGKILL, when the
+next worker starts (it removes folders of workers that are no longer running).
 
-A timeline (``mdd_core.timeline.generate_timeline``) takes ``segments`` as ``[prompt,
-seconds]`` pairs (each at least 2 s and a multiple of 0.2 s) and ``overlap`` tokens fixed at
-each window's start (``null``: the default, 4). Its progress counts the steps of all windows;
-its result adds ``segment_starts`` and ``segment_ends`` (S frames, end exclusive, int64),
-``prompts`` (unicode strings, one per segment) and ``seam_frames`` (the first new frame of
-every window after the first), and ``lengths`` is the whole timeline for every sample.
-
-The reader of a result deletes it; the folder and anything left in it go when the worker exits.
-
-Requests run one at a time in order; stdin is read on a thread, so a cancel takes effect at
-the next sampling step (or before the model loads). Pipelines are loaded once per (model
-folder, device) and kept. Everything else the process prints (warnings, tqdm) goes to stderr:
-stdout carries only the protocol.
+Hostile input cannot stop the worker: a line longer than ``MAX_LINE_BYTES`` is refused unread, any
+failure to parse or run one request is one error reply, and end of stdin always ends the process.
+Requests run one at a time in order; stdin is read on a thread, so a cancel takes effect at the next
+sampling step (or before the model loads). Pipelines are loaded once per (model folder, device) and kept
+(``mdd_core.pipeline.cached_pipeline``). Everything else the process prints (warnings, tqdm) goes to
+stderr: stdout carries only the protocol.
 """
 
 from __future__ import annotations
@@ -48,6 +47,7 @@ import json
 import os
 import queue
 import shutil
+import signal
 import sys
 import tempfile
 import threading
@@ -58,12 +58,15 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from mdd_core.errors import GenerationCancelled
+
 __all__ = ["PROTOCOL_VERSION", "Worker", "main"]
 
-PROTOCOL_VERSION = 2  # 2: the timeline command
-GENERATE_FIELDS = {"id", "cmd", "model", "prompt", "length", "samples", "scale", "steps", "seed", "device"}
-TIMELINE_FIELDS = {"id", "cmd", "model", "segments", "samples", "scale", "steps", "seed", "overlap", "device"}
-QUEUED_COMMANDS = ("generate", "timeline")
+PROTOCOL_VERSION = 3  # 3: one generate command carrying a GenerationRequest (prompts and timelines alike)
+GENERATE_FIELDS = {"id", "cmd", "model", "device", "request"}
+MAX_LINE_BYTES = 1 << 20  # a request is a few hundred bytes; a 600 s timeline of long prompts stays far below
+MAX_MESSAGE_CHARS = 300
+RESULTS_PREFIX = "mdd-worker-"
 _SHUTDOWN = object()
 
 
@@ -72,7 +75,8 @@ def one_line(err: BaseException) -> str:
     text = " ".join(str(err).split()) or type(err).__name__
     from mdd_core.errors import MDDError
 
-    return text if isinstance(err, ValueError | MDDError | FileNotFoundError) else f"{type(err).__name__}: {text}"
+    text = text if isinstance(err, ValueError | MDDError | FileNotFoundError) else f"{type(err).__name__}: {text}"
+    return text if len(text) <= MAX_MESSAGE_CHARS else text[: MAX_MESSAGE_CHARS - 3] + "..."
 
 
 class _Inbox:
@@ -91,27 +95,39 @@ class _Inbox:
             return number <= self._cancelled_upto or (request_id is not None and str(request_id) in self._cancelled_ids)
 
     def read(self, lines: Iterable[bytes]) -> None:
-        for raw in lines:
-            if raw.strip():
-                self._take(raw)
-        self._cancel_all()  # end of stdin: the client is gone
-        self.queue.put(_SHUTDOWN)
+        try:
+            for raw in lines:
+                if raw.strip():
+                    try:
+                        self._take(raw)
+                    except Exception as err:  # noqa: BLE001 - no line may stop the reader
+                        self._emit({"event": "error", "id": None, "message": f"request refused: {one_line(err)}"})
+        finally:
+            self._cancel_all()  # end of stdin (or a broken stream): the client is gone
+            self.queue.put(_SHUTDOWN)
 
     def _cancel_all(self) -> None:
         with self._lock:
             self._cancelled_upto = self._received
 
     def _take(self, raw: bytes) -> None:
+        if len(raw) > MAX_LINE_BYTES:
+            self._emit({"event": "error", "id": None,
+                        "message": f"request line of {len(raw)} bytes refused (at most {MAX_LINE_BYTES})"})
+            return
         try:
             msg = json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
-            self._emit({"event": "error", "id": None, "message": f"request is not a JSON line: {err}"})
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
+            self._emit({"event": "error", "id": None, "message": f"request is not a JSON line: {one_line(err)}"})
             return
         if not isinstance(msg, dict):
             self._emit({"event": "error", "id": None, "message": f"request must be a JSON object, got {msg!r}"[:300]})
             return
         cmd = msg.get("cmd")
-        if cmd in QUEUED_COMMANDS:
+        if not isinstance(msg.get("id"), str | int | type(None)):
+            self._emit({"event": "error", "id": None, "message": "id must be a string, a number or null"})
+            return
+        if cmd == "generate":
             with self._lock:
                 self._received += 1
                 number = self._received
@@ -122,16 +138,15 @@ class _Inbox:
             else:
                 with self._lock:
                     self._cancelled_ids.add(str(msg["id"]))
+        elif cmd == "ping":
+            self._emit({"event": "pong", "id": msg.get("id")})
         elif cmd == "shutdown":
             self._cancel_all()
             self.queue.put(_SHUTDOWN)
         else:
-            expected = "'generate', 'timeline', 'cancel' or 'shutdown'"
-            self._emit({"event": "error", "id": msg.get("id"), "message": f"cmd {cmd!r}: expected {expected}"})
-
-
-class _Cancelled(Exception):
-    pass
+            expected = "'generate', 'cancel', 'ping' or 'shutdown'"
+            self._emit({"event": "error", "id": msg.get("id"),
+                        "message": f"cmd {cmd!r}: expected {expected}"[:MAX_MESSAGE_CHARS]})
 
 
 class Worker:
@@ -141,7 +156,6 @@ class Worker:
         self._out = out
         self._out_lock = threading.Lock()
         self.results_dir = Path(results_dir)
-        self._pipelines: dict[tuple[str, str], Any] = {}
         self._results = 0
 
     def emit(self, event: dict[str, Any]) -> None:
@@ -165,31 +179,35 @@ class Worker:
                 return
             number, msg = item
             request_id = msg.get("id")
-            run = self._timeline if msg.get("cmd") == "timeline" else self._generate
             try:
-                run(msg, lambda n=number, i=request_id: inbox.cancelled(n, i))
-            except _Cancelled:
+                self._generate(msg, lambda n=number, i=request_id: inbox.cancelled(n, i))
+            except GenerationCancelled:
                 self.emit({"event": "cancelled", "id": request_id})
             except Exception as err:  # one line to the client, the traceback to stderr
-                if not isinstance(err, ValueError | FileNotFoundError):
+                from mdd_core.errors import MDDError
+
+                if not isinstance(err, ValueError | FileNotFoundError | MDDError):
                     traceback.print_exc(file=sys.stderr)
                 self.emit({"event": "error", "id": request_id, "message": one_line(err)})
 
     # -- one request --------------------------------------------------------------------
 
-    def _prepare(self, msg: dict[str, Any], fields: set[str], required: tuple[str, ...], what: str,
-                 is_cancelled: Callable[[], bool]) -> tuple[Any, Callable[[int, int], bool]]:  # fmt: skip
-        """Check the request's fields, load its pipeline; returns it and the progress callback."""
-        unknown = sorted(set(msg) - fields)
+    def _generate(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
+        from mdd_core.pipeline import cached_pipeline
+        from mdd_core.request import GenerationRequest
+        from mdd_core.timeline import run_request
+
+        unknown = sorted(set(msg) - GENERATE_FIELDS)
         if unknown:
-            raise ValueError(f"{msg.get('cmd')}: unknown fields {unknown}; expected {sorted(fields)}")
-        if any(key not in msg for key in required):
-            raise ValueError(f"{msg.get('cmd')}: {what} required")
+            raise ValueError(f"generate: unknown fields {unknown}; expected {sorted(GENERATE_FIELDS)}")
+        if not isinstance(msg.get("request"), dict):
+            raise ValueError("generate: 'request' (a GenerationRequest as JSON: segments, samples, ...) is required")
+        request = GenerationRequest.from_json(msg["request"])
         if is_cancelled():
-            raise _Cancelled
-        pipe = self._pipeline(msg.get("model"), msg.get("device") or "cpu")
+            raise GenerationCancelled(f"request {msg.get('id')!r} cancelled")
+        pipe = cached_pipeline(msg.get("model"), msg.get("device") or "cpu")
         if is_cancelled():
-            raise _Cancelled
+            raise GenerationCancelled(f"request {msg.get('id')!r} cancelled")
         request_id = msg.get("id")
 
         def progress(step: int, total: int) -> bool:
@@ -198,75 +216,15 @@ class Worker:
             self.emit({"event": "progress", "id": request_id, "step": step, "total": total})
             return True
 
-        return pipe, progress
-
-    def _generate(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
-        from mdd_core.pipeline import GenerationCancelled
-
-        pipe, progress = self._prepare(msg, GENERATE_FIELDS, ("prompt", "length"),
-                                       "'prompt' and 'length' (frames) are", is_cancelled)  # fmt: skip
-        try:
-            out = pipe(msg["prompt"], msg["length"], samples=msg.get("samples", 1), scale=msg.get("scale"),
-                       steps=msg.get("steps"), seed=msg.get("seed"), callback=progress)  # fmt: skip
-        except GenerationCancelled:
-            raise _Cancelled from None
-        path = self._save(joints=out.joints, features=out.features, lengths=out.lengths, fps=np.float32(out.fps))
-        self.emit({"event": "result", "id": msg.get("id"), "path": str(path), "seed": out.seed,
-                   "samples": len(out), "frames": int(out.lengths.max())})  # fmt: skip
-
-    def _timeline(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
-        from mdd_core.pipeline import GenerationCancelled
-        from mdd_core.timeline import DEFAULT_OVERLAP_TOKENS, generate_timeline
-
-        segments = msg.get("segments")
-        if "segments" in msg and not isinstance(segments, list):
-            raise ValueError(f"timeline: segments must be a list of [prompt, seconds], got {segments!r}"[:300])
-        pipe, progress = self._prepare(msg, TIMELINE_FIELDS, ("segments",),
-                                       "'segments' ([[prompt, seconds], ...]) is", is_cancelled)  # fmt: skip
-        overlap = msg.get("overlap")
-        try:
-            out = generate_timeline(pipe, segments, samples=msg.get("samples", 1), scale=msg.get("scale"),
-                                    steps=msg.get("steps"), seed=msg.get("seed"), callback=progress,
-                                    overlap_tokens=DEFAULT_OVERLAP_TOKENS if overlap is None else overlap)  # fmt: skip
-        except GenerationCancelled:
-            raise _Cancelled from None
+        out = run_request(pipe, request, callback=progress)
         n = len(out)
         path = self._save(joints=out.joints, features=out.features, lengths=np.full(n, out.total_frames, np.int64),
                           fps=np.float32(out.fps), segment_starts=np.array(out.segment_starts, np.int64),
                           segment_ends=np.array([s.end_frame for s in out.segments], np.int64),
                           prompts=np.array([s.prompt for s in out.segments], dtype=np.str_),
                           seam_frames=np.array(out.seam_frames, np.int64))  # fmt: skip
-        self.emit({"event": "result", "id": msg.get("id"), "path": str(path), "seed": out.seed, "samples": n,
+        self.emit({"event": "result", "id": request_id, "path": str(path), "seed": out.seed, "samples": n,
                    "frames": out.total_frames, "segments": len(out.segments), "windows": len(out.windows)})  # fmt: skip
-
-    def _pipeline(self, model: Any, device: Any) -> Any:
-        import torch
-
-        from mdd_core.errors import CheckpointError
-        from mdd_core.generate import DEFAULT_MODEL
-        from mdd_core.pipeline import MDDPipeline
-
-        if model is not None and not isinstance(model, str):
-            raise ValueError(f"model must be a folder path or null, got {model!r}")
-        folder = Path(model).expanduser() if model else DEFAULT_MODEL
-        if not isinstance(device, str):
-            raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
-        device = "cuda" if device.lower() in ("gpu", "cuda") else device.lower()
-        try:
-            dev = torch.device(device)
-        except (RuntimeError, ValueError):
-            raise ValueError(f"device {device!r}: expected 'cpu', 'cuda' or 'cuda:N'") from None
-        if dev.type == "cuda" and not torch.cuda.is_available():
-            raise ValueError(f"device {device!r}: this Python's torch {torch.__version__} sees no CUDA GPU; use 'cpu'")
-        key = (str(folder.resolve()), str(dev))
-        if key not in self._pipelines:
-            if not model and not (folder / "model_index.json").is_file():
-                raise CheckpointError(f"{folder}: the default model is not installed; give a model folder "
-                                      "(the add-on's preferences: Model folder)")  # fmt: skip
-            pipe = MDDPipeline.from_pretrained(folder, device=dev)
-            pipe.set_progress_bar_config(disable=True)
-            self._pipelines[key] = pipe
-        return self._pipelines[key]
 
     def _save(self, **arrays: np.ndarray) -> Path:
         """The arrays as ``result-NNNN.npz`` in the results folder (written to a temporary name, then renamed)."""
@@ -302,12 +260,55 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if args.threads:
         torch.set_num_threads(args.threads)
-    results = Path(tempfile.mkdtemp(prefix="mdd-worker-"))
+    remove_stale_results()
+    results = Path(tempfile.mkdtemp(prefix=f"{RESULTS_PREFIX}{os.getpid()}-"))
+
+    def terminated(signum: int, _frame: Any) -> None:
+        shutil.rmtree(results, ignore_errors=True)
+        os._exit(128 + signum)
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, terminated)
     try:
-        Worker(protocol, results).serve(sys.stdin.buffer)
+        Worker(protocol, results).serve(bounded_lines(sys.stdin.buffer))
     finally:
         shutil.rmtree(results, ignore_errors=True)
     return 0
+
+
+def bounded_lines(stream: Any, limit: int = MAX_LINE_BYTES) -> Iterable[bytes]:
+    """Lines of a binary stream, never holding more than ``limit`` + 1 bytes of one: the rest of an overlong
+    line is read and dropped, and the line is passed on cut (the reader refuses it by its length)."""
+    while True:
+        line = stream.readline(limit + 1)
+        if not line:
+            return
+        if len(line) > limit and not line.endswith(b"\n"):
+            while True:  # skip to the end of this line
+                rest = stream.readline(limit + 1)
+                if not rest or rest.endswith(b"\n"):
+                    break
+        yield line
+
+
+def remove_stale_results(root: str | None = None) -> list[Path]:
+    """Remove the results folders of workers that are gone (killed with SIGKILL): ``mdd-worker-<pid>-*``
+    whose process no longer exists. Returns what was removed."""
+    removed = []
+    for folder in Path(root or tempfile.gettempdir()).glob(f"{RESULTS_PREFIX}*-*"):
+        pid = folder.name[len(RESULTS_PREFIX):].split("-", 1)[0]
+        if not folder.is_dir() or not pid.isascii() or not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+            continue  # still running
+        except ProcessLookupError:
+            pass
+        except (PermissionError, OverflowError):
+            continue  # another user's process, or not a pid
+        shutil.rmtree(folder, ignore_errors=True)
+        removed.append(folder)
+    return removed
 
 
 if __name__ == "__main__":

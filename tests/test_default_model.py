@@ -31,12 +31,12 @@ def test_model_card_and_licences() -> None:
 
 
 def test_generates_plausible_motion_at_the_requested_length(pipe: MDDPipeline) -> None:
-    out = pipe("a person walks forward", length=80, samples=2, steps=10, seed=0)
+    out = pipe("a person walks forward", frames=80, samples=2, steps=10, seed=0)
     joints = out.joints
     assert joints.shape == (2, 80, 22, 3) and np.isfinite(joints).all()
     feet = joints[:, :, [7, 8, 10, 11], 1]
     assert np.abs(feet.min(axis=(1, 2))).max() < 0.25  # the lowest foot stays near the floor
     speed = np.linalg.norm(np.diff(joints[:, :, 0, [0, 2]], axis=1), axis=-1) * 20
     assert speed.max() < 12.0  # m/s: no teleporting root
-    again = pipe("a person walks forward", length=80, samples=2, steps=10, seed=0)
+    again = pipe("a person walks forward", frames=80, samples=2, steps=10, seed=0)
     np.testing.assert_array_equal(again.tokens, out.tokens)

@@ -58,12 +58,15 @@ def test_generate_writes_every_format(model, tmp_path, capsys):
     (["   "], "--prompt is empty"),
     ([], "give a prompt"),
     (["walk", "--prompt", "run"], "give the prompt once"),
-    (["walk", "--length", "120"], "--length must be 2..9.8 seconds .* use --frames 120"),
-    (["walk", "--frames", "42"], "--frames must be 40..196 frames and a multiple of 4"),
+    (["walk", "--seconds", "700"], "--seconds must be 2..600 seconds"),
+    (["walk", "--length", "1.5"], "--seconds must be 2..600 seconds"),
+    (["walk", "--frames", "42"], "--frames must be 40..12000 frames and a multiple of 4"),
     (["walk", "--samples", "0"], "--samples must be a whole number 1..64"),
     (["walk", "--samples", "65"], "--samples must be a whole number 1..64"),
     (["walk", "--scale", "-1"], "--scale"),
-    (["walk", "--steps", "11"], "--steps must be 1..10 for this model"),
+    (["walk", "--steps", "11"], "--steps must be a whole number 1..10"),
+    (["walk", "--overlap", "40"], "--overlap must be a whole number of tokens 0..39"),
+    (["walk", "--device", "tpu"], "device 'tpu': expected"),
     (["walk", "--format", "npy,fbx"], "--format"),
     (["walk " * 600], "prompt has .* tokens"),
 ])  # fmt: skip
@@ -84,7 +87,7 @@ def test_missing_or_invalid_model_folder(tmp_path, capsys, monkeypatch):
     assert cli.main(["generate", "walk", "--model", str(tmp_path / "bad")]) == 2
     assert "model_index.json: not valid JSON" in capsys.readouterr().err
     # the embedded default model (assets/default_model) missing: said plainly, nothing generated
-    monkeypatch.setattr(generate, "DEFAULT_MODEL", tmp_path / "default_model")
-    assert cli.main(["generate", "walk", "--out", str(tmp_path / "o")]) == 2
-    assert "the embedded default model has not been trained yet" in capsys.readouterr().err
+    monkeypatch.setattr(generate, "DEFAULT_MODEL_DIR", tmp_path / "default_model")
+    assert cli.main(["generate", "walk", "--model", str(tmp_path / "default_model"), "--out", str(tmp_path / "o")]) == 2
+    assert "the embedded default model is missing from this installation" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()

@@ -13,7 +13,9 @@ from mdd_core.diffusion.denoiser import Denoiser, DenoiserConfig
 from mdd_core.diffusion.sampling import sample_tokens
 from mdd_core.diffusion.schedule import MaskReplaceSchedule
 from mdd_core.errors import CheckpointError
-from mdd_core.pipeline import GenerationCancelled, MDDPipeline, frames_from_seconds
+from mdd_core.errors import GenerationCancelled
+from mdd_core.pipeline import MDDPipeline
+from mdd_core.validation import frames_from_seconds
 from mdd_core.representation import features_to_joints
 from mdd_core.text.hsa import HSAConfig, HSATextEncoder
 from mdd_core.vq.model import VQVAE, VQVAEConfig
@@ -56,9 +58,9 @@ def pipe() -> MDDPipeline:
 
 
 def test_same_seed_same_output_other_seed_other_output(pipe):
-    a = pipe(PROMPT, length=48, samples=3, scale=2.0, steps=2, seed=0)
-    b = pipe(PROMPT, length=48, samples=3, scale=2.0, steps=2, seed=0)
-    c = pipe(PROMPT, length=48, samples=3, scale=2.0, steps=2, seed=1)
+    a = pipe(PROMPT, frames=48, samples=3, scale=2.0, steps=2, seed=0)
+    b = pipe(PROMPT, frames=48, samples=3, scale=2.0, steps=2, seed=0)
+    c = pipe(PROMPT, frames=48, samples=3, scale=2.0, steps=2, seed=1)
     assert torch.equal(a.tokens, b.tokens) and np.array_equal(a.features, b.features)
     assert np.array_equal(a.joints, b.joints) and a.seed == 0
     assert not torch.equal(a.tokens, c.tokens)
@@ -66,7 +68,7 @@ def test_same_seed_same_output_other_seed_other_output(pipe):
 
 
 def test_shapes_lengths_and_decoding(pipe):
-    out = pipe(PROMPT, length=48, samples=2, steps=2, seed=3)
+    out = pipe(PROMPT, frames=48, samples=2, steps=2, seed=3)
     assert out.tokens.shape == (2, 12) and out.features.shape == (2, 48, 263) and out.joints.shape == (2, 48, 22, 3)
     assert out.lengths.tolist() == [48, 48] and out.prompts == [PROMPT] * 2 and out.fps == 20.0
     assert int(out.tokens.max()) < K and int(out.tokens.min()) >= 0
@@ -79,7 +81,7 @@ def test_shapes_lengths_and_decoding(pipe):
 
 
 def test_padding_is_never_sampled_and_lengths_are_exact(pipe):
-    out = pipe(["a person walks forward", "a person jumps"], length=[40, 56], samples=2, steps=T, seed=0)
+    out = pipe(["a person walks forward", "a person jumps"], frames=[40, 56], samples=2, steps=T, seed=0)
     assert out.lengths.tolist() == [40, 40, 56, 56] and out.prompts[1] == "a person walks forward"
     assert out.tokens.shape == (4, 14)
     assert out.tokens[:2, 10:].eq(K + 1).all() and out.tokens[2:].lt(K).all() and out.tokens[:2, :10].lt(K).all()
@@ -93,15 +95,15 @@ def test_scale_zero_is_plain_conditional_sampling_and_guidance_batches_both_bran
         cond = pipe.text_encoder([PROMPT, PROMPT])
         null = pipe.text_encoder.null(1)
     for scale in (0.0, 1.5):
-        out = pipe(PROMPT, length=40, samples=2, scale=scale, steps=3, seed=7)
+        out = pipe(PROMPT, frames=40, samples=2, scale=scale, steps=3, seed=7)
         ref = sample_tokens(pipe.denoiser, pipe.schedule, cond, [10, 10], null=null, scale=scale, steps=3,
                             generator=torch.Generator().manual_seed(7))
         assert torch.equal(out.tokens, ref), scale
     batches = []
     hook = pipe.denoiser.register_forward_hook(lambda m, args, out: batches.append(args[0].shape[0]))
     try:
-        pipe(PROMPT, length=40, samples=3, scale=2.0, steps=2, seed=0)
-        pipe(PROMPT, length=40, samples=3, scale=0.0, steps=2, seed=0)
+        pipe(PROMPT, frames=40, samples=3, scale=2.0, steps=2, seed=0)
+        pipe(PROMPT, frames=40, samples=3, scale=0.0, steps=2, seed=0)
     finally:
         hook.remove()
     assert batches == [6, 6, 3, 3]
@@ -111,7 +113,7 @@ def test_text_encoder_runs_once(pipe, monkeypatch):
     calls = []
     original = pipe.text_encoder.hidden_states
     monkeypatch.setattr(pipe.text_encoder, "hidden_states", lambda *a, **k: calls.append(a) or original(*a, **k))
-    pipe(["one prompt", "another prompt"], length=40, samples=3, scale=1.0, steps=3, seed=0)
+    pipe(["one prompt", "another prompt"], frames=40, samples=3, scale=1.0, steps=3, seed=0)
     assert len(calls) == 1 and calls[0][0] == ["one prompt", "another prompt"]
 
 
@@ -121,30 +123,31 @@ def test_fixed_tokens_stay_fixed(pipe):
     mask = torch.zeros(12, dtype=torch.bool)
     tokens[:5], mask[:5] = prefix, True
     tokens[10:], mask[10:] = torch.tensor([9, 2]), True  # and a suffix
-    out = pipe(PROMPT, length=48, samples=3, scale=1.0, steps=4, seed=0, fixed_tokens=tokens, fixed_mask=mask)
+    out = pipe(PROMPT, frames=48, samples=3, scale=1.0, steps=4, seed=0, fixed_tokens=tokens, fixed_mask=mask)
     assert out.tokens[:, :5].eq(prefix).all() and out.tokens[:, 10:].eq(torch.tensor([9, 2])).all()
     with pytest.raises(ValueError, match="fixed_tokens must have shape"):
-        pipe(PROMPT, length=48, fixed_tokens=tokens[:5], fixed_mask=mask[:5])
+        pipe(PROMPT, frames=48, fixed_tokens=tokens[:5], fixed_mask=mask[:5])
     with pytest.raises(ValueError, match="both fixed_tokens and fixed_mask"):
-        pipe(PROMPT, length=48, fixed_tokens=tokens)
+        pipe(PROMPT, frames=48, fixed_tokens=tokens)
 
 
 def test_progress_callback_and_cancel(pipe):
     seen = []
-    pipe(PROMPT, length=40, steps=4, seed=0, callback=lambda step, total: seen.append((step, total)))
+    pipe(PROMPT, frames=40, steps=4, seed=0, callback=lambda step, total: seen.append((step, total)))
     assert seen == [(1, 4), (2, 4), (3, 4), (4, 4)]
     with pytest.raises(GenerationCancelled, match="step 2 of 4"):
-        pipe(PROMPT, length=40, steps=4, seed=0, callback=lambda step, total: step < 2)
+        pipe(PROMPT, frames=40, steps=4, seed=0, callback=lambda step, total: step < 2)
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [
-    ({"length": 38}, "length must be 40..196"),
-    ({"length": 42}, "multiple of 4"),
-    ({"length": 200}, "length must be 40..196"),
-    ({"length": 48.0}, "length must be a whole number"),
-    ({"length": None}, "exactly one of length"),
-    ({"length": 48, "seconds": 2.4}, "exactly one of length"),
-    ({"length": None, "seconds": 12.0}, r"seconds must be 2..9.8"),
+    ({"frames": 38}, "frames must be 40..196"),
+    ({"frames": 42}, "multiple of 4"),
+    ({"frames": 200}, "frames must be 40..196"),
+    ({"frames": 48.0}, "frames must be a whole number"),
+    ({"frames": None}, "exactly one of frames"),
+    ({"frames": 48, "seconds": 2.4}, "exactly one of frames"),
+    ({"frames": None, "seconds": 12.0}, r"seconds must be 2..9.8"),
+    ({"output_type": "mesh"}, "output_type must be one of"),
     ({"samples": 0}, "samples must be"),
     ({"samples": 65}, "samples must be"),
     ({"steps": 0}, "steps must be a whole number 1..10"),
@@ -159,7 +162,7 @@ def test_progress_callback_and_cancel(pipe):
     ({"guidance": "linear"}, "guidance"),
 ])  # fmt: skip
 def test_validation_errors_name_the_argument(pipe, kwargs, match):
-    args = {"prompt": PROMPT, "length": 48, "steps": 2, "seed": 0, **kwargs}
+    args = {"prompt": PROMPT, "frames": 48, "steps": 2, "seed": 0, **kwargs}
     with pytest.raises(ValueError, match=match):
         pipe(**args)
 
@@ -186,8 +189,8 @@ def test_save_load_same_output_and_layout(pipe, tmp_path):
     assert index["training_data"][0]["licence"] == "CC0-1.0"
     loaded = MDDPipeline.from_pretrained(folder)
     loaded.set_progress_bar_config(disable=True)
-    a = pipe(PROMPT, length=40, samples=2, scale=2.0, steps=2, seed=5)
-    b = loaded(PROMPT, length=40, samples=2, scale=2.0, steps=2, seed=5)
+    a = pipe(PROMPT, frames=40, samples=2, scale=2.0, steps=2, seed=5)
+    b = loaded(PROMPT, frames=40, samples=2, scale=2.0, steps=2, seed=5)
     assert torch.equal(a.tokens, b.tokens) and np.array_equal(a.features, b.features)
     pipe.save_pretrained(folder)  # overwriting replaces the folder whole, leaving no temporaries
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]

@@ -14,17 +14,11 @@ from test_pipeline import tiny_pipeline
 
 from mdd_core import cli
 from mdd_core.evaluation.physics import has_visible_jump
-from mdd_core.pipeline import GenerationCancelled, MDDPipeline
+from mdd_core.errors import GenerationCancelled
+from mdd_core.pipeline import MDDPipeline
 from mdd_core.representation import features_to_joints
-from mdd_core.timeline import (
-    check_segments,
-    decode_timeline,
-    generate_timeline,
-    parse_segment,
-    plan_windows,
-    read_segments,
-    timeline_seams,
-)
+from mdd_core.request import GenerationRequest, check_segments, parse_segment, read_segments
+from mdd_core.timeline import decode_timeline, plan_windows, run_request, timeline_seams
 
 # 10 s (50 tokens: two windows), 2.4 s (12 tokens), 3.2 s (16 tokens)
 SEGMENTS = [("a person walks forward", 10), ("a person jumps", 2.4), ("a person sits down", 3.2)]
@@ -40,9 +34,15 @@ def pipe() -> MDDPipeline:
     return pipe
 
 
+def generate_timeline(pipe, segments, callback=None, decode="whole", **options):
+    """A timeline request of ``(prompt, seconds)`` segments, run on ``pipe``."""
+    return run_request(pipe, GenerationRequest.from_segments(segments, limits=pipe.limits, **options), callback,
+                       decode=decode)
+
+
 @pytest.fixture(scope="module")
 def timeline(pipe):
-    return generate_timeline(pipe, SEGMENTS, samples=2, steps=2, seed=0, overlap_tokens=4)
+    return generate_timeline(pipe, SEGMENTS, samples=2, steps=2, seed=0, overlap=4)
 
 
 # ---------------------------------------------------------------------------
@@ -93,12 +93,12 @@ def test_fixed_tokens_stay_fixed_across_windows(pipe, timeline, monkeypatch):
     calls = []
     original = MDDPipeline.__call__
 
-    def spy(self, prompt, length=None, samples=1, *args, **kwargs):
-        calls.append((prompt, length, None if kwargs["fixed_mask"] is None else kwargs["fixed_mask"].sum(1).tolist()))
-        return original(self, prompt, length, samples, *args, **kwargs)
+    def spy(self, prompt, frames=None, samples=1, *args, **kwargs):
+        calls.append((prompt, frames, None if kwargs["fixed_mask"] is None else kwargs["fixed_mask"].sum(1).tolist()))
+        return original(self, prompt, frames, samples, *args, **kwargs)
 
     monkeypatch.setattr(MDDPipeline, "__call__", spy)
-    again = generate_timeline(pipe, SEGMENTS, samples=2, steps=2, seed=0, overlap_tokens=4)
+    again = generate_timeline(pipe, SEGMENTS, samples=2, steps=2, seed=0, overlap=4)
     assert calls == [("a person walks forward", 100, None), ("a person walks forward", 116, [4, 4]),
                      ("a person jumps", 64, [4, 4]), ("a person sits down", 80, [4, 4])]
     assert torch.equal(again.tokens, out.tokens)  # the same seed repeats the whole timeline
@@ -117,7 +117,7 @@ def test_lengths_are_exact_and_boundaries_in_frames(timeline):
 
 
 def test_seeds_repeat_and_differ(pipe, timeline):
-    other = generate_timeline(pipe, SEGMENTS, samples=2, steps=2, seed=1, overlap_tokens=4)
+    other = generate_timeline(pipe, SEGMENTS, samples=2, steps=2, seed=1, overlap=4)
     assert not torch.equal(other.tokens, timeline.tokens)
     drawn = generate_timeline(pipe, SEGMENTS[1:], steps=1)
     assert isinstance(drawn.seed, int)
@@ -174,7 +174,7 @@ def test_seams_are_measured_and_a_jump_fails(pipe, timeline):
 
 
 def test_no_overlap_and_one_window(pipe):
-    out = generate_timeline(pipe, SEGMENTS[1:], steps=1, seed=0, overlap_tokens=0)
+    out = generate_timeline(pipe, SEGMENTS[1:], steps=1, seed=0, overlap=0)
     assert [w.overlap for w in out.windows] == [0, 0] and out.total_frames == 112
     single = generate_timeline(pipe, [("a person jumps", 2)], steps=1, seed=0)
     assert single.total_frames == 40 and single.seam_frames == [] and single.seams == [[]]
@@ -216,13 +216,13 @@ def test_segments_accept_float32_and_mappings():
 
 
 def test_bad_generation_arguments(pipe):
-    with pytest.raises(ValueError, match="overlap_tokens must be a whole number"):
-        generate_timeline(pipe, SEGMENTS, overlap_tokens=2.0)
-    with pytest.raises(ValueError, match="overlap_tokens must be 0..39"):
-        generate_timeline(pipe, SEGMENTS, overlap_tokens=40, steps=1)
+    with pytest.raises(ValueError, match="overlap must be a whole number of tokens 0..39, got 2.0"):
+        generate_timeline(pipe, SEGMENTS, overlap=2.0)
+    with pytest.raises(ValueError, match="overlap must be a whole number of tokens 0..39, got 40"):
+        generate_timeline(pipe, SEGMENTS, overlap=40, steps=1)
     with pytest.raises(ValueError, match="decode must be one of"):
         generate_timeline(pipe, SEGMENTS, decode="blend")
-    with pytest.raises(ValueError, match=r"segment 2 \('walk walk .*\.\.\.', 3.0 s\): the prompt has .* tokens"):
+    with pytest.raises(ValueError, match=r"segment 2 \('walk walk .*'\): the prompt has .* tokens"):
         generate_timeline(pipe, [("walk", 3), ("walk " * 600, 3)], steps=1)
 
 
@@ -269,7 +269,7 @@ def test_cli_timeline_writes_every_format(model, tmp_path, capsys):
         ("a person walks forward", 0, 60), ("a person jumps", 60, 108)]
     assert info["overlap_tokens"] == 2 and info["seam_frames"] == [60]
     record = json.loads((out / "generation.json").read_text())
-    assert record["seed"] == 3 and len(record["tokens"][0]) == 27 and record["timeline"][1]["seconds"] == 2.4
+    assert record["seed"] == 3 and len(record["tokens"][0]) == 27 and record["segments"][1]["seconds"] == 2.4
     with Image.open(out / "preview.gif") as gif:
         assert gif.n_frames == 108
     text = capsys.readouterr().out
@@ -286,13 +286,12 @@ def test_cli_timeline_writes_every_format(model, tmp_path, capsys):
 @pytest.mark.parametrize(("argv", "message"), [
     (["--timeline", "walk:4", "jump:1.5"], r"--timeline: segment 2 \('jump', 1.5 s\): shorter than"),
     (["--timeline", "walk:4", "jump:2.3"], r"--timeline: segment 2 .* not a whole number of 4-frame tokens"),
-    (["--timeline", "walk:4", ":3"], r"--timeline: segment 2 \('', 3 s\): the prompt is empty"),
+    (["--timeline", "walk:4", ":3"], r"--timeline: segment 2 \('', 3.0 s\): the prompt is empty"),
     (["--timeline", "walk"], "timeline segment 'walk': expected PROMPT:SECONDS"),
     (["--timeline", "missing.tsv"], "--timeline missing.tsv: file not found"),
     (["walk", "--timeline", "walk:4"], "either a prompt or --timeline"),
-    (["--timeline", "walk:4", "--length", "4"], "drop --length/--frames"),
-    (["walk", "--overlap", "2"], "--overlap goes with --timeline"),
-    (["--timeline", "walk:4", "--overlap", "40"], r"--overlap must be 0..39 tokens"),
+    (["--timeline", "walk:4", "--length", "4"], "drop --seconds/--frames"),
+    (["--timeline", "walk:4", "--overlap", "40"], r"--overlap must be a whole number of tokens 0..39"),
     (["--timeline", "walk:100", "--samples", "2"], "--format gif: 2 sample.* x 2000 frames"),
 ])  # fmt: skip
 def test_cli_timeline_errors_are_one_line(model, tmp_path, capsys, monkeypatch, argv, message):

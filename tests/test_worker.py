@@ -85,20 +85,23 @@ def worker(workers) -> Proc:
     return workers()
 
 
-def _generate(request_id: str, model: Path, **kw) -> dict:
-    return {"id": request_id, "cmd": "generate", "model": str(model), "prompt": PROMPT, "length": 40, "samples": 2,
-            "scale": 1.5, "steps": 3, "seed": 4, "device": "cpu", **kw}  # fmt: skip
+def _generate(request_id: str, model: Path, device: str = "cpu", **request) -> dict:
+    """A generate line: the tiny model, and a GenerationRequest as JSON (one 40-frame prompt unless told)."""
+    body = {"segments": [[PROMPT, 40]], "samples": 2, "scale": 1.5, "steps": 3, "seed": 4, **request}
+    return {"id": request_id, "cmd": "generate", "model": str(model), "device": device, "request": body}
 
 
 def test_errors_are_one_line_and_the_worker_keeps_serving(worker, tiny_model):
-    worker.send(_generate("bad", tiny_model, length=42))
+    worker.send(_generate("bad", tiny_model, segments=[[PROMPT, 42]]))
     [ev] = worker.until_done("bad")
-    assert ev == {"event": "error", "id": "bad",
-                  "message": "length must be 40..196 frames and a multiple of 4, got 42"}  # fmt: skip
+    assert ev == {"event": "error", "id": "bad", "message": "segment 1 ('a person walks forward'): 42 frames; "
+                  "expected a whole number >= 40 and a multiple of 4"}  # fmt: skip
     worker.send(_generate("typo", tiny_model, sample=2))
-    assert "unknown fields ['sample']" in worker.until_done("typo")[-1]["message"]
+    assert "unknown request fields ['sample']" in worker.until_done("typo")[-1]["message"]
+    worker.send({**_generate("top", tiny_model), "prompt": PROMPT})
+    assert "generate: unknown fields ['prompt']" in worker.until_done("top")[-1]["message"]
     worker.send(_generate("nomodel", tiny_model.parent / "nothing"))
-    assert "pipeline folder not found" in worker.until_done("nomodel")[-1]["message"]
+    assert "not a pipeline folder" in worker.until_done("nomodel")[-1]["message"]
     if not torch.cuda.is_available():
         worker.send(_generate("gpu", tiny_model, device="cuda"))
         assert "sees no CUDA GPU; use 'cpu'" in worker.until_done("gpu")[-1]["message"]
@@ -107,11 +110,31 @@ def test_errors_are_one_line_and_the_worker_keeps_serving(worker, tiny_model):
     worker.p.stdin.write(b"not json\n")
     worker.send({"cmd": "fly"})
     assert worker.read()["message"].startswith("request is not a JSON line")
-    expected = "cmd 'fly': expected 'generate', 'timeline', 'cancel' or 'shutdown'"
+    expected = "cmd 'fly': expected 'generate', 'cancel', 'ping' or 'shutdown'"
     assert worker.read() == {"event": "error", "id": None, "message": expected}
     worker.send(_generate("ok", tiny_model, samples=1, seed=None))
     last = worker.until_done("ok")[-1]
     assert last["event"] == "result" and isinstance(last["seed"], int)
+    Path(last["path"]).unlink()
+
+
+def test_hostile_lines_get_one_error_each_and_the_reader_lives_on(worker, tiny_model):
+    from mdd_core.worker import MAX_LINE_BYTES
+
+    hostile = [b"[" * 100_000, b'{"cmd": "generate", "id": ' + b"[" * 50_000 + b"}", b"\xff\xfe{", b"[]", b'"x"',
+               b'{"cmd": "generate", "id": {"a": 1}}', b'{"cmd": "generate", "request": []}',
+               b'{"cmd": "generate", "request": {"segments": [[1, 2, 3]]}}', b"x" * (MAX_LINE_BYTES + 10)]
+    for line in hostile:
+        worker.p.stdin.write(line + b"\n")
+    worker.p.stdin.flush()
+    replies = [worker.read() for _ in hostile]
+    assert all(r["event"] == "error" and "\n" not in r["message"] and len(r["message"]) <= 300 for r in replies)
+    assert "refused (at most" in replies[-1]["message"]
+    worker.send({"cmd": "ping", "id": "p1"})
+    assert worker.read() == {"event": "pong", "id": "p1"}
+    worker.send(_generate("after", tiny_model, steps=1))  # still serving
+    last = worker.until_done("after")[-1]
+    assert last["event"] == "result"
     Path(last["path"]).unlink()
 
 
@@ -124,16 +147,16 @@ def test_cancel_stops_the_request_and_the_worker_stays_usable(worker, tiny_model
     assert worker.until_done("c3")[-1]["event"] == "result"  # only c2 was cancelled
 
 
-SEGMENTS = [["a person walks forward", 2.4], ["a person jumps", 2]]  # 12 + 10 tokens: one window each
+SEGMENTS = [["a person walks forward", 48], ["a person jumps", 40]]  # 12 + 10 tokens: one window each
 
 
-def _timeline(request_id: str, model: Path, **kw) -> dict:
-    return {"id": request_id, "cmd": "timeline", "model": str(model), "segments": SEGMENTS, "samples": 2,
-            "scale": 1.5, "steps": 2, "seed": 3, "overlap": 2, "device": "cpu", **kw}  # fmt: skip
+def _timeline(request_id: str, model: Path, **request) -> dict:
+    return _generate(request_id, model, **{"segments": SEGMENTS, "steps": 2, "seed": 3, "overlap": 2, **request})
 
 
-def test_timeline_round_trip_matches_generate_timeline(worker, tiny_model):
-    from mdd_core.timeline import generate_timeline
+def test_timeline_round_trip_matches_run_request(worker, tiny_model):
+    from mdd_core.request import GenerationRequest
+    from mdd_core.timeline import run_request
 
     worker.send(_timeline("t1", tiny_model))
     events = worker.until_done("t1")
@@ -155,7 +178,8 @@ def test_timeline_round_trip_matches_generate_timeline(worker, tiny_model):
     assert got["seam_frames"].tolist() == [48]
     pipe = MDDPipeline.from_pretrained(tiny_model)
     pipe.set_progress_bar_config(disable=True)
-    ref = generate_timeline(pipe, SEGMENTS, samples=2, scale=1.5, steps=2, seed=3, overlap_tokens=2)
+    request = GenerationRequest(tuple(map(tuple, SEGMENTS)), samples=2, scale=1.5, steps=2, seed=3, overlap=2)
+    ref = run_request(pipe, request)
     np.testing.assert_allclose(got["joints"], ref.joints, rtol=0, atol=1e-5)
     np.testing.assert_allclose(got["features"], ref.features, rtol=0, atol=1e-5)
     worker.send(_timeline("t2", tiny_model, overlap=None, seed=None, samples=1))  # the defaults
@@ -165,31 +189,27 @@ def test_timeline_round_trip_matches_generate_timeline(worker, tiny_model):
 
 
 def test_timeline_errors_name_the_segment_and_cancel_stops_it(worker, tiny_model):
-    worker.send(_timeline("short", tiny_model, segments=[["a person walks", 2.4], ["a person jumps", 1]]))
+    worker.send(_timeline("short", tiny_model, segments=[["a person walks", 48], ["a person jumps", 20]]))
     [ev] = worker.until_done("short")
-    assert ev["event"] == "error" and ev["message"].startswith("segment 2 ('a person jumps', 1 s): shorter than")
-    worker.send(_timeline("odd", tiny_model, segments=[["a person walks", 2.3]]))
-    assert "not a whole number of 4-frame tokens" in worker.until_done("odd")[-1]["message"]
+    assert ev["event"] == "error" and ev["message"].startswith("segment 2 ('a person jumps'): 20 frames; expected")
     worker.send(_timeline("str", tiny_model, segments="a person walks:5"))
-    assert worker.until_done("str")[-1]["message"].startswith("timeline: segments must be a list")
+    assert worker.until_done("str")[-1]["message"].startswith("segments must be a list of [prompt, frames]")
     worker.send(_timeline("none", tiny_model, segments=None))
-    assert worker.until_done("none")[-1]["message"].startswith("timeline: segments must be a list")
+    assert worker.until_done("none")[-1]["message"].startswith("segments must be a list")
     msg = _timeline("missing", tiny_model)
-    del msg["segments"]
+    del msg["request"]
     worker.send(msg)
-    assert worker.until_done("missing")[-1]["message"] == "timeline: 'segments' ([[prompt, seconds], ...]) is required"
-    worker.send(_timeline("typo", tiny_model, prompt="a person walks"))
-    assert "timeline: unknown fields ['prompt']" in worker.until_done("typo")[-1]["message"]
+    assert worker.until_done("missing")[-1]["message"].startswith("generate: 'request' (a GenerationRequest")
     worker.send(_timeline("ov", tiny_model, overlap=40))
-    assert "overlap_tokens must be 0..39" in worker.until_done("ov")[-1]["message"]
+    assert "overlap must be a whole number of tokens 0..39" in worker.until_done("ov")[-1]["message"]
     worker.send(_timeline("c1", tiny_model, steps=10), {"cmd": "cancel", "id": "c1"})
     assert worker.until_done("c1")[-1] == {"event": "cancelled", "id": "c1"}
 
 
 def test_generate_round_trip_matches_the_pipeline_then_shutdown(worker, tiny_model):
-    """Last in the module: it ends the shared worker."""
+    """Last of the shared worker's tests: it ends it."""
     proc = worker
-    assert proc.ready["event"] == "ready" and proc.ready["protocol"] == 2 and proc.ready["pid"] == proc.p.pid
+    assert proc.ready["event"] == "ready" and proc.ready["protocol"] == 3 and proc.ready["pid"] == proc.p.pid
     proc.send(_generate("r1", tiny_model))
     events = proc.until_done("r1")
     progress = [(e["step"], e["total"]) for e in events if e["event"] == "progress" and e["id"] == "r1"]
@@ -198,18 +218,36 @@ def test_generate_round_trip_matches_the_pipeline_then_shutdown(worker, tiny_mod
     assert result["event"] == "result" and result["seed"] == 4 and (result["samples"], result["frames"]) == (2, 40)
     path = Path(result["path"])
     with np.load(path, allow_pickle=False) as data:
-        assert sorted(data.files) == ["features", "fps", "joints", "lengths"]
         joints, features, lengths, fps = data["joints"], data["features"], data["lengths"], float(data["fps"])
+        assert data["segment_starts"].tolist() == [0] and data["seam_frames"].tolist() == []
     assert joints.shape == (2, 40, 22, 3) and features.shape == (2, 40, 263) and lengths.tolist() == [40, 40]
     assert fps == 20.0
     pipe = MDDPipeline.from_pretrained(tiny_model)
     pipe.set_progress_bar_config(disable=True)
-    ref = pipe(PROMPT, 40, samples=2, scale=1.5, steps=3, seed=4)
-    np.testing.assert_allclose(joints, ref.joints, rtol=0, atol=1e-5)
+    ref = pipe(PROMPT, 40, samples=2, scale=1.5, steps=3, seed=4)  # a one-window request is the pipeline's call
+    np.testing.assert_array_equal(joints, ref.joints)
     proc.send({"cmd": "shutdown"})
     assert proc.p.stdout.read() == b""  # nothing after the shutdown
     assert proc.close() == 0
     assert not path.parent.exists()  # the results folder goes with the worker
+
+
+def test_sigterm_removes_the_results_folder_and_stale_ones_go_at_the_next_start(workers, tiny_model, tmp_path):
+    import signal
+
+    from mdd_core.worker import remove_stale_results
+
+    proc = workers()
+    proc.send(_generate("r", tiny_model, steps=1))
+    folder = Path(proc.until_done("r")[-1]["path"]).parent
+    assert folder.is_dir() and folder.name.startswith(f"mdd-worker-{proc.p.pid}-")
+    proc.p.send_signal(signal.SIGTERM)
+    assert proc.p.wait(30) == 128 + signal.SIGTERM
+    assert not folder.exists()
+    gone, alive = tmp_path / "mdd-worker-999999999-abc", tmp_path / f"mdd-worker-{os.getpid()}-abc"
+    gone.mkdir(), alive.mkdir()
+    (gone / "result-0001.npz").write_bytes(b"x")
+    assert remove_stale_results(str(tmp_path)) == [gone] and alive.is_dir()
 
 
 def _feed(lines: queue.Queue):
@@ -221,6 +259,9 @@ def _feed(lines: queue.Queue):
 
 
 def test_cancel_takes_effect_at_the_next_step_and_pipelines_are_cached(tiny_model, tmp_path, monkeypatch):
+    from mdd_core import pipeline as pipeline_module
+
+    monkeypatch.setattr(pipeline_module, "_CACHE", {})
     loads = []
     real = MDDPipeline.from_pretrained.__func__
     monkeypatch.setattr(MDDPipeline, "from_pretrained",
@@ -238,7 +279,7 @@ def test_cancel_takes_effect_at_the_next_step_and_pipelines_are_cached(tiny_mode
     serving.start()
     send(_generate("warm", tiny_model, steps=2)).wait(5)
     assert out.until("warm")[-1]["event"] == "result"
-    pipe = next(iter(worker._pipelines.values()))
+    pipe = next(iter(pipeline_module._CACHE.values()))
     calls = []
 
     def cancel_during_step(module, args, output):

@@ -23,8 +23,7 @@ import torch
 from mdd_core.diffusion.denoiser import Denoiser
 from mdd_core.diffusion.schedule import LOG_CLAMP, MaskReplaceSchedule
 from mdd_core.text.hsa import TextEncoding
-
-GUIDANCE_RULES = ("probability", "log")
+from mdd_core.validation import GUIDANCE_RULES
 
 
 def guide(log_p_cond: torch.Tensor, log_p_uncond: torch.Tensor, scale: float, rule: str = "probability"
@@ -120,13 +119,16 @@ def sample_tokens(denoiser: Denoiser, schedule: MaskReplaceSchedule, condition: 
     else:
         text = denoiser.precompute_text(condition.states, condition.mask)
 
-    timesteps = schedule.set_timesteps(schedule.num_timesteps if steps is None else steps).tolist()
+    # The strided timesteps are this call's own: the schedule object is shared (a worker's cached
+    # pipeline), so nothing about one generation is stored on it.
+    timesteps = schedule.strided_timesteps(schedule.num_timesteps if steps is None else steps).tolist()
     for i, t in enumerate(timesteps):
+        prev_t = timesteps[i + 1] if i + 1 < len(timesteps) else -1
         net_in = torch.cat([x, x]) if guided else x
         log_p = schedule.predict_log_x0(denoiser(net_in, torch.full((net_in.shape[0],), t, device=device), text=text))
         if guided:
             log_p = guide(log_p[:b], log_p[b:], scale, guidance)
-        x = schedule.step(log_p, t, x, generator=generator).prev_sample
+        x = schedule.step(log_p, t, x, generator=generator, prev_t=prev_t).prev_sample
         if fixed is not None:
             x = torch.where(fixed, fixed_tokens.to(device=device, dtype=torch.long), x)
         if callback is not None:

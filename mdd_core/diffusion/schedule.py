@@ -405,15 +405,20 @@ class MaskReplaceSchedule:
 
     # -- sampling -------------------------------------------------------------
 
-    def set_timesteps(self, num_steps: int) -> torch.Tensor:
-        """Use ``num_steps`` evenly spaced steps (a true stride): t_i = floor(T (n - i) / n) - 1.
+    def strided_timesteps(self, num_steps: int) -> torch.Tensor:
+        """``num_steps`` evenly spaced steps (a true stride): t_i = floor(T (n - i) / n) - 1. Changes nothing.
 
         n = T gives T-1, ..., 0; n < T skips equal spans, the last step going from T/n - 1 to x_0.
         """
         if isinstance(num_steps, bool) or not isinstance(num_steps, int) or not 1 <= num_steps <= self.num_timesteps:
             raise ValueError(f"num_steps must be an integer in 1..{self.num_timesteps}, got {num_steps!r}")
         t_max, n = self.num_timesteps, num_steps
-        self.timesteps = torch.tensor([(t_max * (n - i)) // n - 1 for i in range(n)], dtype=torch.long)
+        return torch.tensor([(t_max * (n - i)) // n - 1 for i in range(n)], dtype=torch.long)
+
+    def set_timesteps(self, num_steps: int) -> torch.Tensor:
+        """diffusers' stateful form of ``strided_timesteps`` (for ``step`` without ``prev_t``); the sampler
+        passes ``prev_t`` instead, so a shared schedule is never changed by a generation."""
+        self.timesteps = self.strided_timesteps(num_steps)
         return self.timesteps
 
     def previous_timestep(self, t: int) -> int:

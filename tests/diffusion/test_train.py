@@ -222,7 +222,7 @@ def test_run_writes_a_pipeline_with_ema_weights_and_licences(work, tmp_path, cap
     for name, value in pipe.denoiser.state_dict().items():
         assert torch.equal(value, tensors[f"ema/denoiser.{name}"]), name
     pipe.set_progress_bar_config(disable=True)
-    result = pipe("a person walks forward", length=48, samples=2, steps=3, seed=0)
+    result = pipe("a person walks forward", frames=48, samples=2, steps=3, seed=0)
     assert result.joints.shape == (2, 48, 22, 3) and np.isfinite(result.joints).all()
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert any("val_acc_t0-1" in r for r in rows)
