@@ -12,12 +12,11 @@ import torch
 from mdd_core.diffusion.denoiser import Denoiser, DenoiserConfig
 from mdd_core.diffusion.sampling import sample_tokens
 from mdd_core.diffusion.schedule import MaskReplaceSchedule
-from mdd_core.errors import CheckpointError
-from mdd_core.errors import GenerationCancelled
+from mdd_core.errors import CheckpointError, GenerationCancelled
 from mdd_core.pipeline import MDDPipeline
-from mdd_core.validation import frames_from_seconds
 from mdd_core.representation import features_to_joints
 from mdd_core.text.hsa import HSAConfig, HSATextEncoder
+from mdd_core.validation import frames_from_seconds
 from mdd_core.vq.model import VQVAE, VQVAEConfig
 
 K = 16

@@ -13,8 +13,8 @@ from PIL import Image
 from test_pipeline import tiny_pipeline
 
 from mdd_core import cli
-from mdd_core.evaluation.physics import has_visible_jump
 from mdd_core.errors import GenerationCancelled
+from mdd_core.evaluation.physics import has_visible_jump
 from mdd_core.pipeline import MDDPipeline
 from mdd_core.representation import features_to_joints
 from mdd_core.request import GenerationRequest, check_segments, parse_segment, read_segments

@@ -107,8 +107,10 @@ def test_batch_generates_through_a_worker_python(tmp_path, tiny_model, monkeypat
 
 
 def test_batch_generation_errors(tmp_path, tiny_model, capsys):
-    assert batch.main(["--prompt", PROMPT, "--length", "12", "--out", str(tmp_path / "s.blend")]) == 2
-    assert "--length must be 2..9.8 seconds" in capsys.readouterr().err
+    assert batch.main(["--prompt", PROMPT, "--length", "700", "--out", str(tmp_path / "s.blend")]) == 2
+    assert "--seconds must be 2..600 seconds" in capsys.readouterr().err
+    assert batch.main(["--prompt", PROMPT, "--frames", "42", "--out", str(tmp_path / "s.blend")]) == 2
+    assert "--frames must be 40..12000 frames and a multiple of 4" in capsys.readouterr().err
     np.save(tmp_path / "m.npy", fixture_motion("03_jump"))
     assert batch.main(["--joints", str(tmp_path / "m.npy"), "--steps", "3", "--out", str(tmp_path / "s.blend")]) == 2
     assert "--steps: only for --prompt" in capsys.readouterr().err

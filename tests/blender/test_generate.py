@@ -26,9 +26,9 @@ def _counts():
 
 
 def test_generate_operator_without_a_model_says_so_and_changes_nothing(registered, monkeypatch, tmp_path):
-    import mdd_core.generate
+    import mdd_core.assets
 
-    monkeypatch.setattr(mdd_core.generate, "DEFAULT_MODEL", tmp_path / "no_default_model")
+    monkeypatch.setattr(mdd_core.assets, "DEFAULT_MODEL_DIR", tmp_path / "no_default_model")
     before = _counts()
     with pytest.raises(RuntimeError, match="the default model is not installed"):
         bpy.ops.mdd.generate()
@@ -51,7 +51,9 @@ def test_create_rig_and_import_joints_operators(registered, tmp_path):
 def _fn_returning(joints):
     calls = []
 
-    def fn(prompt, length, samples, scale, steps, seed, callback):
+    def fn(request, callback):
+        (prompt, length), = request.segments
+        samples, scale, steps, seed = request.samples, request.scale, request.steps, request.seed
         calls.append((prompt, length, samples, scale, steps, seed))
         return joints
 
@@ -61,7 +63,7 @@ def _fn_returning(joints):
 def test_generate_into_scene_with_a_plugged_in_function(bpy_scene):
     motion = np.stack([fixture_motion("01_walk_turn")[:80], fixture_motion("06_tall_walk")[:80]])
     fn, calls = _fn_returning(motion)
-    req = generate.GenerateRequest("a person walks", length=80, samples=2, scale=2.5, steps=10, seed=3)
+    req = generate.GenerationRequest((("a person walks", 80),), samples=2, scale=2.5, steps=10, seed=3)
     keyed = generate.generate_into_scene(bpy_scene, req, fn)
     assert calls == [("a person walks", 80, 2, 2.5, 10, 3)]
     assert len(keyed.actions) == 2 and keyed.actions[0]["mdd_seed"] == 3 and keyed.obj.name == "SMPL22"
@@ -69,7 +71,7 @@ def test_generate_into_scene_with_a_plugged_in_function(bpy_scene):
 
 def test_generation_failures_leave_the_scene_as_it_was(bpy_scene):
     before = _counts()
-    req = generate.GenerateRequest("a person walks", length=80, samples=2)
+    req = generate.GenerationRequest((("a person walks", 80),), samples=2)
     wrong, _ = _fn_returning(np.zeros((2, 60, 22, 3)))
     with pytest.raises(ValueError, match="expected 2 samples of 80 frames"):
         generate.generate_into_scene(bpy_scene, req, wrong)
@@ -83,8 +85,8 @@ def test_generation_failures_leave_the_scene_as_it_was(bpy_scene):
     nan[1, 40, 5] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         generate.generate_into_scene(bpy_scene, req, _fn_returning(nan)[0])
-    with pytest.raises(ValueError, match="length"):
-        generate.generate_into_scene(bpy_scene, generate.GenerateRequest("x", length=81), broken)
+    with pytest.raises(ValueError, match="81 frames; expected a whole number >= 40 and a multiple of 4"):
+        generate.generate_into_scene(bpy_scene, generate.GenerationRequest((("x", 81),)), broken)
     assert _counts() == before
 
 

@@ -7,6 +7,7 @@ BLENDER.md §10), so ``modal.ModalGeneration`` -- everything ``modal()`` does --
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from blender_addon import generate, modal  # noqa: E402
 from blender_addon.keying import key_motion  # noqa: E402
 from blender_addon.operators import key_generated  # noqa: E402
 from blender_addon.rig import build_rig  # noqa: E402
-from blender_addon.worker_client import GenerationCancelled  # noqa: E402
+from mdd_core.errors import GenerationCancelled  # noqa: E402
 
 ROOT = str(Path(__file__).resolve().parents[2])
 PROMPT = "a person walks forward"
@@ -48,16 +49,17 @@ def addon(bpy_scene, tiny_model, monkeypatch):
     s = bpy_scene.mdd
     s.prompt, s.length_unit, s.length_frames, s.samples, s.steps, s.seed, s.guidance_scale = (
         PROMPT, "FRAMES", 40, 2, 3, 5, 1.5)  # fmt: skip
+    s.use_model_defaults = False
     yield bpy_scene
     addon_utils.disable("blender_addon", default_set=True)
 
 
 def _request():
-    return generate.GenerateRequest(PROMPT, length=40, samples=2, scale=1.5, steps=3, seed=5)
+    return generate.GenerationRequest(((PROMPT, 40),), samples=2, scale=1.5, steps=3, seed=5)
 
 
 def _reference(tiny_model):
-    return generate.find_generate_fn(str(tiny_model), "CPU", in_process=True)(PROMPT, 40, 2, 1.5, 3, 5, None)
+    return generate.find_generate_fn(str(tiny_model), "CPU", in_process=True)(_request(), None)
 
 
 def _animated_target(scene):
@@ -117,7 +119,7 @@ def test_failures_report_one_error_and_leave_the_scene_exactly_as_it_was(addon, 
     rec = Recorder()
     answers = _run(generate.start_job(_request(), str(tmp_path / "no_model"), "CPU"), rec)  # the worker's error
     assert answers[-1] == {"CANCELLED"} and rec.reports[0][0] == "ERROR"
-    assert "no_model: pipeline folder not found" in rec.reports[0][1]
+    assert "no_model/model_index.json: not a pipeline folder" in rec.reports[0][1]
     assert scene_snapshot(addon) == before
     unmappable_target(addon)  # keying fails after generation
     before = scene_snapshot(addon)
@@ -153,11 +155,11 @@ def test_one_generation_at_a_time_and_the_cancel_button(addon, tiny_model):
 def test_blocking_worker_path_progress_and_cancel(tiny_model):
     fn = generate.find_generate_fn(str(tiny_model), "CPU", in_process=False)
     steps = []
-    joints = fn(PROMPT, 40, 2, 1.5, 3, 5, lambda step, total: steps.append((step, total)))
+    joints = fn(_request(), lambda step, total: steps.append((step, total)))
     np.testing.assert_allclose(joints, _reference(tiny_model), rtol=0, atol=1e-5)
     assert steps[-1] == (3, 3)
     with pytest.raises(GenerationCancelled):
-        fn(PROMPT, 40, 2, 1.5, 10, 5, lambda step, total: False)
+        fn(dataclasses.replace(_request(), steps=10), lambda step, total: False)
     with pytest.raises(generate.ModelUnavailableError, match="Worker Python '/no/python': no such file"):
         generate.start_job(_request(), str(tiny_model), "CPU", "/no/python")
     with pytest.raises(generate.ModelUnavailableError, match="model_index.json missing"):
@@ -165,7 +167,7 @@ def test_blocking_worker_path_progress_and_cancel(tiny_model):
     import torch
 
     if not torch.cuda.is_available():
-        with pytest.raises(generate.ModelUnavailableError, match="device GPU: .* sees no CUDA GPU"):
+        with pytest.raises(generate.ModelUnavailableError, match="device 'cuda': .* sees no CUDA GPU"):
             generate.find_generate_fn(str(tiny_model), "GPU", in_process=True)
 
 

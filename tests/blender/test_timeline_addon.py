@@ -8,6 +8,7 @@ Blender cannot run modal operators headless.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -32,7 +33,8 @@ from blender_addon.keying import key_motion  # noqa: E402
 from blender_addon.operators import key_generated, settings_request  # noqa: E402
 from blender_addon.properties import segment_frames, timeline_segments  # noqa: E402
 from blender_addon.rig import build_rig  # noqa: E402
-from blender_addon.worker_client import GenerationCancelled, TimelineJob  # noqa: E402
+from blender_addon.worker_client import GenerationJob  # noqa: E402
+from mdd_core.errors import GenerationCancelled  # noqa: E402
 
 ROOT = str(Path(__file__).resolve().parents[2])
 SEGMENTS = (("a person walks forward", 2.4), ("a person jumps", 2.0))  # 48 + 40 frames: one window each
@@ -54,6 +56,7 @@ def addon(bpy_scene, tiny_model, monkeypatch):
     bpy.context.preferences.addons["blender_addon"].preferences.model_dir = str(tiny_model)
     s = bpy_scene.mdd
     s.mode, s.samples, s.steps, s.seed, s.guidance_scale, s.overlap = "TIMELINE", 2, 2, 5, 1.5, 2
+    s.use_model_defaults = False
     for prompt, seconds in SEGMENTS:
         row = s.segments.add()
         row.prompt, row.seconds = prompt, seconds
@@ -61,14 +64,13 @@ def addon(bpy_scene, tiny_model, monkeypatch):
     addon_utils.disable("blender_addon", default_set=True)
 
 
-def _request() -> generate.TimelineRequest:
-    return generate.TimelineRequest(((SEGMENTS[0][0], 48), (SEGMENTS[1][0], 40)), samples=2, scale=1.5, steps=2,
+def _request() -> generate.GenerationRequest:
+    return generate.GenerationRequest(((SEGMENTS[0][0], 48), (SEGMENTS[1][0], 40)), samples=2, scale=1.5, steps=2,
                                     seed=5, overlap=2)  # fmt: skip
 
 
 def _reference(tiny_model) -> np.ndarray:
-    fn = generate.find_timeline_fn(str(tiny_model), "CPU", in_process=True)
-    return fn(list(SEGMENTS), 2, 1.5, 2, 5, 2, None)
+    return generate.find_generate_fn(str(tiny_model), "CPU", in_process=True)(_request(), None)
 
 
 def _user_scene(scene):
@@ -98,7 +100,7 @@ def test_single_prompt_mode_is_the_default_and_segments_round_to_tokens(bpy_scen
     try:
         s = bpy_scene.mdd
         assert s.mode == "PROMPT" and len(s.segments) == 0 and s.overlap == 4
-        assert isinstance(settings_request(bpy.context), generate.GenerateRequest)
+        assert len(settings_request(bpy.context).segments) == 1 and settings_request(bpy.context).markers == []
         row = s.segments.add()
         row.seconds = 1.0  # clamped to the model's minimum by the property
         assert row.seconds == pytest.approx(2.0)
@@ -137,23 +139,23 @@ def test_segment_operators_add_remove_and_move(addon):
     assert [r.prompt for r in s.segments] == ["a person sits down", "a person waves"]
     assert timeline_segments(s) == (("a person sits down", 60), ("a person waves", 60))
     request = settings_request(bpy.context)
-    assert request.length == 120 and request.starts == [0, 60] and request.overlap == 2
-    assert request.seconds == [("a person sits down", 3.0), ("a person waves", 3.0)]
+    assert request.frames == 120 and request.starts == [0, 60] and request.overlap == 2
+    assert request.seconds() == [("a person sits down", 3.0), ("a person waves", 3.0)]
 
 
 def test_timeline_request_checks_name_the_segment():
-    with pytest.raises(ValueError, match="add at least one segment"):
-        generate.TimelineRequest(()).check()
-    with pytest.raises(ValueError, match="timeline segment 2: the prompt is empty"):
-        generate.TimelineRequest((("a person walks", 40), (" ", 40))).check()
-    with pytest.raises(ValueError, match=r"segment 1 \('a person walks'\): 42 frames; expected at least 40"):
-        generate.TimelineRequest((("a person walks", 42),)).check()
-    with pytest.raises(ValueError, match="timeline: 620 s in all; at most 600 s"):
-        generate.TimelineRequest((("a person walks", 400),) * 31).check()
-    with pytest.raises(ValueError, match="samples: 0"):
-        generate.TimelineRequest((("a person walks", 40),), samples=0).check()
-    with pytest.raises(ValueError, match="overlap: 40 tokens"):
-        generate.TimelineRequest((("a person walks", 40),), overlap=40).check()
+    with pytest.raises(ValueError, match="add at least one"):
+        generate.GenerationRequest(()).check()
+    with pytest.raises(ValueError, match=r"segment 2 \(' '\): the prompt is empty"):
+        generate.GenerationRequest((("a person walks", 40), (" ", 40))).check()
+    with pytest.raises(ValueError, match=r"segment 1 \('a person walks'\): 42 frames; expected a whole number >= 40"):
+        generate.GenerationRequest((("a person walks", 42),)).check()
+    with pytest.raises(ValueError, match="segments: 620 s in all; at most 600 s"):
+        generate.GenerationRequest((("a person walks", 400),) * 31).check()
+    with pytest.raises(ValueError, match="samples must be a whole number 1..64, got 0"):
+        generate.GenerationRequest((("a person walks", 40),), samples=0).check()
+    with pytest.raises(ValueError, match="overlap must be a whole number of tokens 0..39, got 40"):
+        generate.GenerationRequest((("a person walks", 40),), overlap=40).check()
 
 
 class _Layout:
@@ -223,7 +225,7 @@ def test_modal_timeline_through_the_worker(addon, tiny_model):
     before = markers(addon)
     rec = Recorder()
     job = generate.start_job(_request(), str(tiny_model), "CPU")
-    assert isinstance(job, TimelineJob)
+    assert isinstance(job, GenerationJob)
     answers = _run(job, rec)
     assert answers[-1] == {"FINISHED"}
     np.testing.assert_allclose(job.joints, _reference(tiny_model), rtol=0, atol=1e-5)
@@ -237,20 +239,20 @@ def test_modal_timeline_through_the_worker(addon, tiny_model):
 
 
 def test_blocking_worker_path_and_its_cancel(tiny_model):
-    fn = generate.find_timeline_fn(str(tiny_model), "CPU", in_process=False)
+    fn = generate.find_generate_fn(str(tiny_model), "CPU", in_process=False)
     steps = []
-    joints = fn(list(SEGMENTS), 2, 1.5, 2, 5, 2, lambda step, total: steps.append((step, total)))
+    joints = fn(_request(), lambda step, total: steps.append((step, total)))
     np.testing.assert_allclose(joints, _reference(tiny_model), rtol=0, atol=1e-5)
     assert steps[-1] == (4, 4)
     with pytest.raises(GenerationCancelled):
-        fn(list(SEGMENTS), 2, 1.5, 10, 5, 2, lambda step, total: False)
+        fn(dataclasses.replace(_request(), steps=10), lambda step, total: False)
 
 
 def test_escape_cancels_and_leaves_the_scene_and_markers_exactly_as_they_were(addon, tiny_model):
     _user_scene(addon)
     before = scene_snapshot(addon)
     rec = Recorder()
-    request = generate.TimelineRequest(_request().segments, samples=2, scale=1.5, steps=20, seed=5, overlap=2)
+    request = dataclasses.replace(_request(), steps=20)
     job = generate.start_job(request, str(tiny_model), "CPU")
     answers = _run(job, rec, events=["MOUSEMOVE", "ESC"])
     assert answers[0] == {"PASS_THROUGH"} and answers[1] in ({"RUNNING_MODAL"}, {"CANCELLED"})  # ESC consumed
@@ -265,7 +267,7 @@ def test_failures_leave_the_scene_and_markers_exactly_as_they_were(addon, tiny_m
     before = scene_snapshot(addon)
     rec = Recorder()  # the worker's error, as one line
     assert _run(generate.start_job(_request(), str(tiny_model.parent / "no_model"), "CPU"), rec)[-1] == {"CANCELLED"}
-    assert rec.reports[0][0] == "ERROR" and "no_model: pipeline folder not found" in rec.reports[0][1]
+    assert rec.reports[0][0] == "ERROR" and "no_model/model_index.json: not a pipeline folder" in rec.reports[0][1]
     assert scene_snapshot(addon) == before
     unmappable_target(addon)  # keying fails after generation, once the markers are placed
     before = scene_snapshot(addon)

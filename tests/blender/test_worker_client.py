@@ -9,6 +9,7 @@ import time
 import pytest
 
 from blender_addon.worker_client import GenerationJob, WorkerClient, WorkerError
+from mdd_core.request import GenerationRequest
 
 
 def _until_finished(job: GenerationJob, timeout: float = 30.0) -> str:
@@ -31,7 +32,7 @@ def test_a_python_without_mdd_core_fails_the_job_with_its_error(tmp_path):
     bare.write_text(f'#!/bin/sh\nexec "{base}" -I "$@"\n')
     bare.chmod(0o755)
     client = WorkerClient(str(bare))
-    job = GenerationJob(client, prompt="a person walks", length=40, steps=2)
+    job = GenerationJob(client, GenerationRequest((("a person walks", 40),), steps=2))
     assert _until_finished(job) == "failed"
     assert "exited with code 1" in job.error and "No module named 'mdd_core'" in job.error
     assert "needs mdd_core and torch" in job.error
@@ -47,7 +48,7 @@ def test_cancel_of_a_worker_that_does_not_answer_kills_it(tmp_path):
     stuck.write_text("#!/bin/sh\nexec sleep 30\n")
     stuck.chmod(0o755)
     client = WorkerClient(str(stuck))
-    job = GenerationJob(client, prompt="a person walks", length=40, steps=2, cancel_grace=0.3)
+    job = GenerationJob(client, GenerationRequest((("a person walks", 40),), steps=2), cancel_grace=0.3)
     assert job.poll(0.1) == "starting" and job.progress == 0.0
     job.cancel()
     assert job.status_text == "MDD: cancelling..."
