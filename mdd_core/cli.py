@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("mdd_core.diffusion.train", "train the HSA text head and the denoiser on token caches"),
     "train-eval": ("mdd_core.evaluation.train", "train Guo et al.'s text-motion evaluator on a dataset"),
     "curves": ("mdd_core.training.curves", "plot training curves of runs (metrics.jsonl) to a PNG"),
-    "eval": ("mdd_core.evaluation.eval_cmd", "score real motion, the VQ-VAE and pipelines (Table 2 protocol)"),
+    "eval": ("mdd_core.eval_cmd", "score real motion, the VQ-VAE and pipelines (Table 2 protocol)"),
     "render": ("mdd_core.captioner.render_cmd", "render clips to PNG frames (Workbench; needs bpy and libEGL)"),
     "caption-train": ("mdd_core.captioner.train", "train the motion captioner on rendered frames of curated clips"),
     "caption": ("mdd_core.captioner.generate", "write several captions per rendered clip by nucleus sampling"),

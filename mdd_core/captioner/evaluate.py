@@ -284,7 +284,7 @@ def retrieval_scores(clips: CaptionedClips, references: Sequence[Sequence[tuple[
 
 
 def _tokens(caption: str, tagger: Any) -> Tokens:
-    from mdd_core.evaluation.pos import caption_tokens
+    from mdd_core.data.pos import caption_tokens
 
     if tagger is None:
         raise ValueError(f"caption {caption!r} has no word/POS tokens and no tagger was given")
@@ -418,7 +418,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from mdd_core.captioner.generate import read_captions_tsv
-    from mdd_core.evaluation.eval_cmd import load_evaluation
+    from mdd_core.evaluation.bundle import load_evaluation
 
     for value, flag, low in ((args.replications, "--replications", 1), (args.pool, "--pool", 2),
                              (args.seed, "--seed", 0)):
@@ -432,9 +432,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
-    loader = argparse.Namespace(evaluator=args.evaluator, official_evaluator=None, evaluator_meta=None, glove=None,
-                                tagger=None)
-    evaluation, tagger = load_evaluation(loader, device)
+    evaluation, tagger = load_evaluation(evaluator=args.evaluator, device=device)
     dim = evaluation.evaluator.config.dim_pose
     if dim != folder.skeleton.feature_dim:
         raise ValueError(f"--evaluator {args.evaluator} reads {dim}-D features, --dataset {args.dataset} has "

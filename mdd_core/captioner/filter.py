@@ -53,7 +53,7 @@ class MMDistScorer:
     """MM-Dist of (motion, caption) pairs through a trained evaluator (``load_evaluator_bundle``)."""
 
     def __init__(self, bundle, device: str = "cpu") -> None:  # noqa: ANN001 - an EvaluatorBundle
-        from mdd_core.evaluation.pos import get_tagger
+        from mdd_core.data.pos import get_tagger
 
         self.evaluator = bundle.evaluator.to(device).eval()
         self.words = bundle.words
@@ -61,12 +61,12 @@ class MMDistScorer:
 
     @classmethod
     def from_folder(cls, folder: str | Path, device: str = "cpu") -> MMDistScorer:
-        from mdd_core.evaluation.train import load_evaluator_bundle
+        from mdd_core.evaluation.bundle import load_evaluator_bundle
 
         return cls(load_evaluator_bundle(folder, device=device), device=device)
 
     def tokens(self, caption: str) -> tuple[str, ...]:
-        from mdd_core.evaluation.pos import caption_tokens
+        from mdd_core.data.pos import caption_tokens
 
         return tuple(caption_tokens(caption, self.tagger))
 

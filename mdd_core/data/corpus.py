@@ -170,7 +170,7 @@ def _tag(captions: list[tuple[str, Caption]]) -> list[tuple[str, Caption]]:
     """Add HumanML3D's 'word/POS' tokens. The corpus uses the offline lexicon tagger: it needs no
     third-party model download and is deterministic; the evaluator trained on the corpus sees the same tags."""
     global _TAGGER
-    from mdd_core.evaluation.pos import caption_tokens, get_tagger
+    from mdd_core.data.pos import caption_tokens, get_tagger
 
     if _TAGGER is None:
         _TAGGER = get_tagger("lexicon")

@@ -24,8 +24,8 @@ import numpy as np
 import torch
 
 from mdd_core.data.humanml3d import HumanML3DFolder
+from mdd_core.data.pos import PosTagger, caption_tokens
 from mdd_core.errors import DatasetError
-from mdd_core.evaluation.pos import PosTagger, caption_tokens
 from mdd_core.evaluation.words import MAX_TEXT_LEN, WordVectorizer
 from mdd_core.representation import apply_feat_bias
 

@@ -38,11 +38,11 @@ import numpy as np
 import torch
 
 from mdd_core.data.humanml3d import HumanML3DFolder
+from mdd_core.data.pos import PosTagger, caption_tokens
 from mdd_core.errors import DatasetError
 from mdd_core.evaluation import metrics
 from mdd_core.evaluation.data import crop_length
 from mdd_core.evaluation.physics import mean_physics_metrics
-from mdd_core.evaluation.pos import PosTagger, caption_tokens
 from mdd_core.evaluation.words import MAX_TEXT_LEN, WordVectorizer
 from mdd_core.representation import features_to_joints
 

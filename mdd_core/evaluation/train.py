@@ -19,7 +19,7 @@ Two stages, each run by the shared training loop (checkpoints, exact resume, ``m
 The result, ``OUT/evaluator``, holds the evaluator (``save_pretrained``), its word vectors
 (``vectors.npy`` + ``vocab.json``), ``text.json`` (tagger and word-vector source, so scoring tags
 new captions the same way) and ``training.json`` (options, finest epoch, test-split scores with
-chance levels); :func:`load_evaluator_bundle` reads it back.
+chance levels); ``evaluation.bundle.load_evaluator_bundle`` reads it back.
 
 Departures (documented, small): the loop clips the global gradient norm of both encoders at 0.5
 where the reference clips each encoder separately (with Adam a per-step rescaling mostly cancels);
@@ -42,7 +42,9 @@ from torch import nn
 
 from mdd_core.config import ConfigBase, atomic_write_text
 from mdd_core.data.humanml3d import HumanML3DFolder
-from mdd_core.errors import CheckpointError, DatasetError
+from mdd_core.data.pos import get_tagger
+from mdd_core.errors import DatasetError
+from mdd_core.evaluation.bundle import save_evaluator_bundle, save_pretrained_into
 from mdd_core.evaluation.data import FEAT_BIAS, MatchBatch, MatchingSet, WindowSet, evaluator_statistics, load_windows
 from mdd_core.evaluation.evaluator import (
     NUM_CONTACT_DIMS,
@@ -52,7 +54,6 @@ from mdd_core.evaluation.evaluator import (
     MovementConvEncoder,
 )
 from mdd_core.evaluation.metrics import mm_dist, r_precision
-from mdd_core.evaluation.pos import get_tagger
 from mdd_core.evaluation.words import WordVectorizer
 from mdd_core.evaluation.wordvec_build import DEFAULT_BACKBONE, build_word_vectors, describe_source, vocabulary_words
 from mdd_core.training import ddp
@@ -182,55 +183,6 @@ def matching_scores(evaluator: MotionTextEvaluator, batches: list[MatchBatch]) -
     out.update({f"chance_top{k + 1}": c for k, c in enumerate(chance_levels(pool, len(top)))})
     out.update({"mm_dist": mm_dist(t, m, batch_size=pool), "pool": pool, "samples": len(t)})
     return out
-
-
-# -- the bundle --------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass
-class EvaluatorBundle:
-    evaluator: MotionTextEvaluator
-    words: WordVectorizer
-    tagger: str  # a get_tagger() name
-    text: dict  # text.json
-    training: dict  # training.json (empty if absent)
-
-
-def save_evaluator_bundle(folder: str | Path, evaluator: MotionTextEvaluator, words: WordVectorizer,
-                          text: dict, training: dict) -> Path:
-    """Write the evaluator, its word vectors, ``text.json`` and ``training.json`` as one atomic folder."""
-    if words.dim != evaluator.config.dim_word:
-        raise ValueError(f"word vectors are {words.dim}-d but the evaluator expects {evaluator.config.dim_word}")
-    folder = Path(folder)
-    with atomic_folder(folder) as tmp:
-        _save_pretrained_into(tmp, evaluator)
-        words.save(tmp)
-        atomic_write_text(tmp / "text.json", json.dumps(text, indent=2) + "\n")
-        atomic_write_text(tmp / "training.json", json.dumps(training, indent=2) + "\n")
-    return folder
-
-
-def _save_pretrained_into(tmp: Path, evaluator: MotionTextEvaluator) -> None:
-    # save_pretrained writes its own atomic folder; move its files up into the one being assembled.
-    evaluator.save_pretrained(tmp / "weights")
-    for f in (tmp / "weights").iterdir():
-        f.rename(tmp / f.name)
-    (tmp / "weights").rmdir()
-
-
-def load_evaluator_bundle(folder: str | Path, device: str = "cpu") -> EvaluatorBundle:
-    """Read a folder written by :func:`save_evaluator_bundle` (``mdd train-eval``'s ``OUT/evaluator``)."""
-    folder = Path(folder)
-    evaluator = MotionTextEvaluator.from_pretrained(folder, device=device)
-    words = WordVectorizer.load(folder)
-    text = read_json(folder / "text.json")
-    if words.dim != evaluator.config.dim_word:
-        raise CheckpointError(f"{folder}: vectors.npy is {words.dim}-d, config.json expects "
-                              f"{evaluator.config.dim_word}")
-    if not isinstance(text.get("tagger"), str):
-        raise CheckpointError(f"{folder / 'text.json'}: no 'tagger' name")
-    training = read_json(folder / "training.json") if (folder / "training.json").is_file() else {}
-    return EvaluatorBundle(evaluator, words, text["tagger"], text, training)
 
 
 # -- training ----------------------------------------------------------------------------------------
@@ -406,7 +358,7 @@ def _train_matching(opts: TrainEvalOptions, splits: dict[str, MatchingSet], word
 
     def save_finest(step: int, metrics: dict) -> None:
         with atomic_folder(finest) as tmp:
-            _save_pretrained_into(tmp, model.evaluator)
+            save_pretrained_into(tmp, model.evaluator)
             atomic_write_text(tmp / "finest.json", json.dumps({"step": step, "epoch": step / per_epoch,
                                                                **metrics}, indent=2) + "\n")
 
@@ -505,5 +457,4 @@ def run(args: argparse.Namespace) -> int:
 
 
 __all__ = ["TrainEvalOptions", "MovementAutoencoder", "MatchingModel", "movement_loss", "contrastive_loss",
-           "matching_scores", "chance_levels", "EvaluatorBundle", "save_evaluator_bundle", "load_evaluator_bundle",
-           "train_evaluator", "add_arguments", "run"]
+           "matching_scores", "chance_levels", "train_evaluator", "add_arguments", "run"]

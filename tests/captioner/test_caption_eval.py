@@ -31,9 +31,9 @@ from mdd_core.captioner.evaluate import (
 from mdd_core.captioner.generate import HEADER
 from mdd_core.cli import main
 from mdd_core.data.humanml3d import Caption, DatasetInfo, DatasetWriter, HumanML3DFolder
+from mdd_core.data.pos import caption_tokens, get_tagger
 from mdd_core.errors import DatasetError
 from mdd_core.evaluation.evaluator import EvaluatorConfig
-from mdd_core.evaluation.pos import caption_tokens, get_tagger
 from mdd_core.evaluation.protocol import Evaluation
 from mdd_core.evaluation.words import WordVectorizer
 
@@ -213,8 +213,8 @@ def test_without_captions_tsv_a_curated_dataset_is_all_human(tmp_path):
 
 
 def _tiny_evaluator(folder, words: WordVectorizer):
+    from mdd_core.evaluation.bundle import save_evaluator_bundle
     from mdd_core.evaluation.evaluator import MotionTextEvaluator
-    from mdd_core.evaluation.train import save_evaluator_bundle
 
     torch.manual_seed(0)
     config = EvaluatorConfig(dim_word=DIM, dim_text_hidden=8, dim_motion_hidden=8, dim_coemb_hidden=8,

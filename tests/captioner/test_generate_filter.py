@@ -138,8 +138,8 @@ def test_threshold_is_a_percentile_of_curated_matched_pairs(dataset_dir):
 
 
 def test_mm_dist_scorer_is_the_distance_of_evaluator_embeddings():
+    from mdd_core.evaluation.bundle import EvaluatorBundle
     from mdd_core.evaluation.evaluator import EvaluatorConfig, MotionTextEvaluator
-    from mdd_core.evaluation.train import EvaluatorBundle
     from mdd_core.evaluation.words import WordVectorizer
 
     torch.manual_seed(0)

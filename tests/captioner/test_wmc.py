@@ -23,8 +23,8 @@ def test_render_command_runs_the_blender_module():
 
 
 def _tiny_evaluator(folder):
+    from mdd_core.evaluation.bundle import save_evaluator_bundle
     from mdd_core.evaluation.evaluator import EvaluatorConfig, MotionTextEvaluator
-    from mdd_core.evaluation.train import save_evaluator_bundle
     from mdd_core.evaluation.words import WordVectorizer
 
     torch.manual_seed(0)

@@ -17,10 +17,10 @@ from test_train_eval import TINY, write_assets, write_dataset
 
 from mdd_core import cli
 from mdd_core.data.humanml3d import HumanML3DFolder
+from mdd_core.evaluation.bundle import save_evaluator_bundle
 from mdd_core.evaluation.data import evaluator_statistics
 from mdd_core.evaluation.evaluator import MotionTextEvaluator
 from mdd_core.evaluation.table import COLUMNS, markdown_table
-from mdd_core.evaluation.train import save_evaluator_bundle
 from mdd_core.evaluation.words import WordVectorizer
 
 QUICK = ["--replications", "2", "--pool", "8", "--diversity-times", "4", "--mm-repeats", "3", "--mm-times", "2",
@@ -29,7 +29,7 @@ QUICK = ["--replications", "2", "--pool", "8", "--diversity-times", "4", "--mm-r
 
 @pytest.fixture(autouse=True)
 def eval_command(monkeypatch):
-    monkeypatch.setitem(cli.COMMANDS, "eval", ("mdd_core.evaluation.eval_cmd", "score models with the standard "
+    monkeypatch.setitem(cli.COMMANDS, "eval", ("mdd_core.eval_cmd", "score models with the standard "
                                                                                "protocol (Table 2)"))
 
 

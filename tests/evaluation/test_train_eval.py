@@ -10,19 +10,18 @@ import pytest
 import torch
 
 from mdd_core.data.humanml3d import Caption, DatasetInfo, DatasetWriter, HumanML3DFolder
+from mdd_core.data.pos import caption_tokens, get_tagger
+from mdd_core.evaluation.bundle import load_evaluator_bundle, save_evaluator_bundle
 from mdd_core.evaluation.data import MatchingSet, WindowSet, crop_length, evaluator_statistics
 from mdd_core.evaluation.evaluator import EvaluatorConfig, MotionTextEvaluator
-from mdd_core.evaluation.pos import caption_tokens, get_tagger
 from mdd_core.evaluation.train import (
     TrainEvalOptions,
     add_arguments,
     contrastive_loss,
-    load_evaluator_bundle,
     matching_scores,
     movement_loss,
     options_from_args,
     run,
-    save_evaluator_bundle,
     train_evaluator,
 )
 from mdd_core.evaluation.words import WordVectorizer

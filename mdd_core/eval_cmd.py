@@ -127,46 +127,10 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], ProtocolOption
     return rows, options
 
 
-def load_evaluation(args: argparse.Namespace, device: str):
-    """The Evaluation (evaluator, word vectors, the sentence stating which) and the POS tagger for captions."""
-    from mdd_core.evaluation.evaluator import MotionTextEvaluator
-    from mdd_core.evaluation.pos import get_tagger
-    from mdd_core.evaluation.protocol import Evaluation
-    from mdd_core.evaluation.train import load_evaluator_bundle
-    from mdd_core.evaluation.words import WordVectorizer
-
-    if args.evaluator is not None:
-        bundle = load_evaluator_bundle(args.evaluator, device=device)
-        training = bundle.training
-        trained_on = training.get("dataset_name") or training.get("dataset") or "an unrecorded dataset"
-        text = (f"the project's Guo et al. evaluator trained by mdd train-eval on {trained_on} "
-                f"({Path(args.evaluator).resolve()}; word vectors: {bundle.text.get('word_vectors', 'unrecorded')})")
-        evaluation = Evaluation(bundle.evaluator, bundle.words, text, bundle.text.get("max_text_len", 20))
-        tagger = args.tagger or bundle.tagger
-    else:
-        evaluator = MotionTextEvaluator.from_official(args.official_evaluator, args.evaluator_meta, device=device)
-        text = (f"Guo et al.'s official evaluator ({Path(args.official_evaluator).resolve()}) with GloVe "
-                f"({Path(args.glove).resolve()})")
-        evaluation = Evaluation(evaluator, WordVectorizer.load(args.glove), text)
-        tagger = args.tagger or "spacy"
-    return evaluation, _LazyTagger(tagger, get_tagger)
-
-
-class _LazyTagger:
-    """Loads the tagger only if a caption lacks tokens (HumanML3D's texts carry spaCy's already)."""
-
-    def __init__(self, name: str, factory) -> None:
-        self.name, self._factory, self._tagger = name, factory, None
-
-    def tag(self, sentence: str):
-        if self._tagger is None:
-            self._tagger = self._factory(self.name)
-        return self._tagger.tag(sentence)
-
-
 def build_sources(args: argparse.Namespace, rows: list[str], test, folder, device: str) -> list:
     from mdd_core.evaluation.protocol import pipeline_source, real_source, vq_source
-    from mdd_core.pipeline import MDDPipeline, check_steps
+    from mdd_core.pipeline import MDDPipeline
+    from mdd_core.validation import check_steps
     from mdd_core.vq.model import VQVAE
 
     if "mdd" in rows:
@@ -210,12 +174,15 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from mdd_core.data.humanml3d import HumanML3DFolder
+    from mdd_core.evaluation.bundle import load_evaluation
     from mdd_core.evaluation.protocol import TestSet, run_protocol
     from mdd_core.evaluation.table import markdown_table, write_results
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     folder = HumanML3DFolder(args.dataset)
-    evaluation, tagger = load_evaluation(args, device)
+    evaluation, tagger = load_evaluation(evaluator=args.evaluator, official_evaluator=args.official_evaluator,
+                                         evaluator_meta=args.evaluator_meta, glove=args.glove, tagger=args.tagger,
+                                         device=device)
     dim = evaluation.evaluator.config.dim_pose
     if dim != folder.skeleton.feature_dim:
         raise ValueError(f"the evaluator reads {dim}-D features, --dataset {args.dataset} has "
@@ -231,4 +198,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["ROWS", "add_arguments", "check_arguments", "load_evaluation", "build_sources", "run"]
+__all__ = ["ROWS", "add_arguments", "check_arguments", "build_sources", "run"]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from mdd_core.evaluation.pos import LexiconTagger, PosTagger, Token, caption_tokens, get_tagger, text_line
+from mdd_core.data.pos import LexiconTagger, PosTagger, Token, caption_tokens, get_tagger, text_line
 
 CAPTIONS = Path(__file__).resolve().parents[3] / "shared" / "data" / "humanml3d_cmu" / "captions_partial.tsv"
 
