@@ -28,6 +28,7 @@ from mdd_core.errors import MotionFormatError
 from mdd_core.mocap.asf_amc import ASFSkeleton, amc_world_positions, read_amc, read_asf
 from mdd_core.mocap.bvh import BVHData, bvh_world_positions, read_bvh
 from mdd_core.mocap.fps import resolve_fps, trial_id
+from mdd_core.mocap.hdm05 import find_hdm05_asf, hdm05_fps, parse_hdm05_name
 from mdd_core.mocap.rigs import RigPreset, UnknownRigError, detect_rig, get_rig
 from mdd_core.mocap.textio import base_name, format_suffix
 from mdd_core.skeleton import SMPL22_JOINT_NAMES
@@ -54,7 +55,7 @@ class SourceMotion:
         names: the P point names (BVH joints with End Sites as ``<parent>_end``; ASF
             bones at their start joint, ``root``, ``<leaf>_end``).
         fps: the true frame rate; ``fps_source`` says where it came from
-            (``argument``, ``table`` or ``header``).
+            (``argument``, ``table``, ``header``, or ``file name`` for HDM05's AMC files).
         rig: the rig preset used.
         unit_m: metres per file unit; ``unit_source`` is ``asf``, ``preset`` or ``height``.
         dropped_tpose: whether frame 0 was removed as an added T-pose.
@@ -76,12 +77,21 @@ class SourceMotion:
 
 
 def find_asf(amc_path: str | Path) -> Path:
-    """The skeleton of a CMU AMC file: ``SS.asf`` (or ``SS.asf.xz``) in the same folder.
+    """The skeleton of an AMC file: CMU's ``SS.asf`` (or ``SS.asf.xz``) in the same folder, or
+    HDM05's ``HDM_<actor>.asf`` beside it or in a sibling ``asf/`` folder (:mod:`mdd_core.mocap.hdm05`).
 
     Raises:
         MotionFormatError: no such file (e.g. CMU subject 35, whose ASF is not in the data).
     """
     amc_path = Path(amc_path)
+    hdm05 = find_hdm05_asf(amc_path)
+    if hdm05 is not None:
+        return hdm05
+    hdm_name = parse_hdm05_name(amc_path)
+    if hdm_name is not None:
+        raise MotionFormatError(
+            str(amc_path), f"no skeleton: HDM_{hdm_name.actor}.asf (HDM05: one per actor) not next to it or in ../asf"
+        )
     subject = base_name(amc_path).split("_")[0]
     for name in (f"{subject}.asf", f"{subject}.asf.xz", f"{subject}.ASF"):
         candidate = amc_path.parent / name
@@ -144,7 +154,7 @@ def load_motion(
         raw = amc_world_positions(skeleton, read_amc(path, skeleton))
         names = skeleton.point_names()
         preset = _preset(path, names, rig)
-        header_fps = None
+        header_fps = hdm05_fps(path)  # HDM05 names end in the rate (``_120``); CMU's AMC files state none
         unit_m, unit_source = skeleton.metres_per_unit, "asf"
     else:
         raise MotionFormatError(str(path), f"unsupported file type {suffix or '(none)'!r}; expected .bvh or .amc")
@@ -158,6 +168,8 @@ def load_motion(
         rate, fps_source = resolve_fps(path, fps=fps, fps_table=fps_table, header_fps=header_fps)
     except ValueError as exc:
         raise MotionFormatError(str(path), str(exc).removeprefix(f"{path}: ")) from None
+    if fps_source == "header" and suffix == ".amc":
+        fps_source = "file name"  # an AMC has no header rate: HDM05's came from its name
     if unit_m is None:
         unit_m, unit_source = _infer_unit(path, raw, names, preset), "height"
     else:

@@ -346,6 +346,35 @@ PRESETS: dict[str, RigPreset] = {
     p.name: p for p in (CMU_ASF, CMU_MB, CMU_MAX, CMU_AMC2BVH, CMU_DAZ, BANDAI_NAMCO, MIXAMO)
 }
 
+# ACCAD (Ohio State) "Male1" BVH set: MotionBuilder-style names with a 'ToSpine' joint and one spine joint
+# fewer than Mixamo (no Spine2). Heights below the shoulder joints (LeftArm), measured on Male1_A1_Stand
+# frame 0: Hips -0.445 m (only 0.06 m above the hip joints, LeftUpLeg -0.507), Spine -0.339, Spine1 -0.138,
+# Neck +0.126, Head +0.213, head End Site +0.375; the figure is about 1.87 m to the top of the head.
+_ACCAD_LEFT = _MIXAMO_LEFT
+ACCAD = RigPreset(
+    name="accad",
+    description="ACCAD Motion Capture Lab BVH, e.g. its 'Male1' set (22 joints: Hips, ToSpine, Spine, Spine1, ...)",
+    joints={
+        "pelvis": Point("Hips", "Spine", 0.2),
+        "spine1": Point("Spine", "Spine1", 0.15),
+        "spine2": Point("Spine", "Spine1", 0.85),
+        "spine3": Point("Spine1", "Neck", 0.1),
+        "neck": Point("Neck"),
+        "head": Point("Head"),
+    }
+    | _ACCAD_LEFT
+    | _mirror(_ACCAD_LEFT, _swap_prefix("Left", "Right")),
+    signature=("ToSpine",),
+    unit_m=0.01,
+    notes=(
+        "pelvis = 20% of the way from Hips to Spine (about 0.08 m above the hip joints, like SMPL's 0.09 m); "
+        "spine1/spine2/spine3 = 15% and 85% from Spine to Spine1 and 10% from Spine1 to Neck (0.31, 0.17 and "
+        "0.11 m below the shoulders, SMPL's heights); neck = Neck, head = Head; collar = LeftShoulder. "
+        "Centimetres; 30 fps as the header says; Y up, facing +Z with the left side at +X; no T-pose frame."
+    ),
+)
+PRESETS[ACCAD.name] = ACCAD
+
 
 def get_rig(rig: str | RigPreset) -> RigPreset:
     """A preset by name, or ``rig`` itself if it is a :class:`RigPreset`."""
