@@ -22,7 +22,7 @@ from mdd_core.errors import MDDError
 # name -> (module, one-line help). Add a line here when a command's module exists.
 COMMANDS: dict[str, tuple[str, str]] = {
     "import": ("mdd_core.data.import_cmd", "build a HumanML3D-layout dataset from mocap files and captions"),
-    "corpus": ("mdd_core.data.corpus", "build the CMU (or Bandai Namco) corpus from a folder of mocap"),
+    "corpus": ("mdd_core.data.corpus", "build the CMU + HDM05 + ACCAD (or Bandai Namco) corpus from mocap"),
     "train-vq": ("mdd_core.vq.train", "train the motion VQ-VAE (tokenizer) on a HumanML3D-layout dataset"),
     "tokenize": ("mdd_core.vq.tokenize", "encode a dataset into a token cache with a trained VQ-VAE"),
     "train": ("mdd_core.diffusion.train", "train the HSA text head and the denoiser on token caches"),

@@ -1,4 +1,9 @@
-"""``mdd corpus``: build the CMU (or Bandai Namco) corpus as a HumanML3D-layout dataset.
+"""``mdd corpus``: build the CMU + HDM05 + ACCAD (or CMU alone, or Bandai Namco) corpus as a HumanML3D-layout dataset.
+
+HDM05 and ACCAD (labelled sets: :mod:`mdd_core.data.labelled_sets`) enter the same dataset, each
+split on its own (HDM05 by actor, ACCAD by take), captioned from their action labels
+(:mod:`mdd_core.data.label_captions`) and the motion; every clip's source and licence are in
+``corpus_index.tsv`` and the licence summary is ``dataset.json``'s ``sources``. The CMU recipe:
 
 The recipe (also in the README, with the statistics of the build):
 
@@ -32,7 +37,9 @@ import hashlib
 import re
 import sys
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +47,7 @@ from tqdm import tqdm
 
 from mdd_core.data.captions import describe_motion, normalise_cmu_description, swap_left_right
 from mdd_core.data.cmu_tables import CMUTables
-from mdd_core.data.humanml3d import Caption, DatasetInfo, DatasetWriter
+from mdd_core.data.humanml3d import SPLITS, Caption, DatasetInfo, DatasetWriter
 from mdd_core.errors import DatasetError, MDDError
 
 MAX_WINDOW = 196
@@ -58,6 +65,7 @@ CMU_ACK = (
     "The database was created with funding from NSF EIA-0196217."
 )
 _TRIAL = re.compile(r"^(\d+)_(\d+)")
+LABELLED_SOURCES = ("hdm05", "accad")  # mdd_core.data.labelled_sets
 
 
 @dataclass
@@ -126,9 +134,9 @@ def _windows(n_frames: int, clips: list | None) -> list[tuple[int, int, str | No
     return [(start, end, None) for start, end in window_bounds(n_frames, MAX_WINDOW, MIN_WINDOW)]
 
 
-def assign_splits(subject_windows: dict[str, int]) -> dict[str, str]:
-    """Subjects -> split, filling test then val in a fixed pseudo-random subject order."""
-    order = sorted(subject_windows, key=lambda s: hashlib.sha1(f"mdd-cmu-{s}".encode()).hexdigest())
+def assign_splits(subject_windows: dict[str, int], salt: str = "mdd-cmu") -> dict[str, str]:
+    """Subjects -> split, filling test then val in a fixed pseudo-random subject order (``salt`` per source)."""
+    order = sorted(subject_windows, key=lambda s: hashlib.sha1(f"{salt}-{s}".encode()).hexdigest())
     total = sum(subject_windows.values())
     splits, test, val = {}, 0, 0
     for subject in order:
@@ -163,6 +171,12 @@ def _captions_for_window(
     return out
 
 
+def _label_and_motion_captions(origin: str, texts: list[str], joints: np.ndarray) -> list[tuple[str, Caption]]:
+    """An HDM05/ACCAD window's captions: its label sentences, then phrases derived from the motion."""
+    out = [(origin, Caption(t)) for t in texts]
+    return out + [("motion", Caption(t)) for t in describe_motion(joints, fps=TARGET_FPS)]
+
+
 _TAGGER = None
 
 
@@ -186,16 +200,46 @@ def build_cmu_corpus(
     limit: int | None = None,
     takes_per_subject: int | None = None,
 ) -> dict:
-    """Build the CMU corpus from ``data_root`` (holding ``cmu/`` and the caption tables, or a bare CMU copy).
+    """Build the CMU corpus alone from ``data_root`` (holding ``cmu/`` and the caption tables, or a bare CMU copy).
 
     ``limit`` keeps the first N takes, ``takes_per_subject`` the first N takes of every subject
     (quick builds for checks and tests that still have several subjects to split)."""
+    return build_corpus(data_root, out, sources=("cmu",), overwrite=overwrite, mirror=mirror, limit=limit,
+                        takes_per_subject=takes_per_subject)  # fmt: skip
+
+
+def held_sources(data_root: Path) -> tuple[str, ...]:
+    """The sources ``mdd corpus`` builds by default: CMU, plus HDM05 and ACCAD where ``data_root`` holds them."""
+    return ("cmu",) + tuple(s for s in LABELLED_SOURCES if (data_root / s).is_dir())
+
+
+def build_corpus(
+    data_root: Path,
+    out: Path,
+    *,
+    sources: Sequence[str] = ("cmu", *LABELLED_SOURCES),
+    overwrite: bool = False,
+    mirror: bool = True,
+    limit: int | None = None,
+    takes_per_subject: int | None = None,
+) -> dict:
+    """Build one dataset from CMU (``data_root/cmu`` or a bare CMU copy) and the labelled sets
+    (``data_root/hdm05``, ``data_root/accad``; see :mod:`mdd_core.data.labelled_sets`).
+
+    Each source is split on its own (CMU and HDM05 by subject, ACCAD by take), so CMU's splits do not
+    depend on what else is built. ``limit`` and ``takes_per_subject`` apply to CMU's takes."""
+    from mdd_core.data.labelled_sets import SOURCE_LICENCES, load_labelled_set
     from mdd_core.representation import features_to_joints, joints_to_features, mirror_joints
 
-    cmu_root = data_root / "cmu" if (data_root / "cmu").is_dir() else data_root
-    tables = CMUTables.load(data_root)
-    takes = discover_takes(cmu_root)
-    if not takes:
+    unknown = [s for s in sources if s not in ("cmu", *LABELLED_SOURCES)]
+    if unknown or not sources:
+        raise DatasetError(f"sources {list(sources)}: expected some of cmu, {', '.join(LABELLED_SOURCES)}")
+    takes: dict[str, Take] = {}
+    tables = CMUTables.load(data_root) if "cmu" in sources else CMUTables({}, {}, {}, {}, {})
+    if "cmu" in sources:
+        cmu_root = data_root / "cmu" if (data_root / "cmu").is_dir() else data_root
+        takes = discover_takes(cmu_root)
+    if "cmu" in sources and not takes:
         raise DatasetError(f"{cmu_root}: no CMU takes (NN_NN.amc / .bvh, optionally .xz) found")
     if takes_per_subject:
         seen: Counter = Counter()
@@ -209,7 +253,7 @@ def build_cmu_corpus(
         takes = dict(list(takes.items())[:limit])
 
     loaded, failures = {}, []
-    for trial, take in tqdm(takes.items(), desc="importing takes", unit="take"):
+    for trial, take in tqdm(takes.items(), desc="importing CMU takes", unit="take", disable=not takes):
         try:
             if trial not in tables.fps:
                 print(f"warning: trial {trial}: true frame rate unknown, assuming the file's own", file=sys.stderr)
@@ -225,48 +269,70 @@ def build_cmu_corpus(
         per_subject[takes[trial].subject] += len(wins)
     splits = assign_splits(dict(per_subject))
 
-    info = DatasetInfo(
-        name="cmu", source="CMU Graphics Lab Motion Capture Database", caption_kind="curated",
-        licence=CMU_LICENCE, commercial_use=True, acknowledgement=CMU_ACK,
-        description="CMU mocap takes as SMPL-22 HumanML3D features; captions from HumanML3D, KIT-ML, CMU "
-        "descriptions and the motion itself (origins in captions.tsv).",
-    )  # fmt: skip
-    writer = DatasetWriter(out, info, overwrite=overwrite)
-    index_rows = ["clip_id\ttrial\tsubject\tform\tfile\tnative_fps\tstart_20fps\tend_20fps\thumanml3d_id\tsplit"]
+    labelled = {}
+    for src in (s for s in LABELLED_SOURCES if s in sources):
+        root = data_root / src if (data_root / src).is_dir() else data_root
+        labelled[src] = load_labelled_set(src, root)
+        failures.extend(labelled[src].failures)
+    labelled_splits = {
+        src: assign_splits(dict(Counter(w.split_unit for w in ls.windows)), salt=f"mdd-{src}")
+        for src, ls in labelled.items()
+    }
+
+    writer = DatasetWriter(out, _dataset_info(sources, SOURCE_LICENCES), overwrite=overwrite)
+    index_rows = ["clip_id\ttrial\tsubject\tform\tfile\tnative_fps\tstart_20fps\tend_20fps\thumanml3d_id\tsplit"
+                  "\tsource\tlicence\tsplit_unit"]  # fmt: skip
     caption_rows = ["clip_id\tcaption_no\torigin\tcaption"]
     origins: Counter = Counter()
     vocabulary: set[str] = set()
-    frames_total = 0
+    per_source = {s: Counter() for s in sources}
+
+    def emit(base_id: str, window: np.ndarray, captions_of, split: str, source: str, row: str, unit: str) -> None:
+        """Write one window and its mirror; ``captions_of(canonical joints)`` gives its (origin, Caption) list."""
+        feats = joints_to_features(window)
+        canonical = features_to_joints(feats)  # floor at 0, facing +Z: what describe_motion expects
+        captions = _tag(captions_of(canonical))
+        variants = [(base_id, window, captions)]
+        if mirror:
+            mirrored = [(o, Caption(swap_left_right(c.text), (), c.start, c.end)) for o, c in captions]
+            variants.append((f"M{base_id}", mirror_joints(window), _tag(mirrored)))
+        tag = SOURCE_LICENCES[source].tag
+        for clip_id, clip_joints, clip_caps in variants:
+            f = feats if clip_joints is window else joints_to_features(clip_joints)
+            writer.add(clip_id, f, features_to_joints(f), [c for _, c in clip_caps], split)
+            index_rows.append(f"{clip_id}\t{row}\t{split}\t{source}\t{tag}\t{unit}")
+            for n, (origin, cap) in enumerate(clip_caps):
+                caption_rows.append(f"{clip_id}\t{n}\t{origin}\t{cap.text}")
+                origins[origin] += 1
+                vocabulary.update(re.findall(r"[a-z']+", cap.text.lower()))
+            per_source[source].update({"clips": 1, "captions": len(clip_caps), f"clips_{split}": 1})
+            if clip_joints is window:  # count each take's motion once, not its mirror
+                per_source[source]["frames"] += len(f)
+
     try:
-        for trial, (joints, form, path, native_fps) in tqdm(loaded.items(), desc="writing clips", unit="take"):
+        for trial, (joints, form, path, native_fps) in tqdm(
+            loaded.items(), desc="writing CMU clips", unit="take", disable=not loaded
+        ):
             subject = takes[trial].subject
-            split = splits[subject]
             for k, (start, end, humanml_id) in enumerate(windows[trial]):
-                window = joints[start:end]
-                feats = joints_to_features(window)
-                canonical = features_to_joints(feats)  # floor at 0, facing +Z: what describe_motion expects
-                captions = _tag(_captions_for_window(tables, trial, humanml_id, canonical, len(joints)))
-                variants = [(f"{trial}_{k:02d}", window, captions)]
-                if mirror:
-                    mirrored = [(o, Caption(swap_left_right(c.text), (), c.start, c.end)) for o, c in captions]
-                    variants.append((f"M{trial}_{k:02d}", mirror_joints(window), _tag(mirrored)))
-                for clip_id, clip_joints, clip_caps in variants:
-                    f = feats if clip_joints is window else joints_to_features(clip_joints)
-                    writer.add(clip_id, f, features_to_joints(f), [c for _, c in clip_caps], split)
-                    index_rows.append(
-                        f"{clip_id}\t{trial}\t{subject}\t{form}\t{path.name}\t{native_fps:g}\t{start}\t{end}\t"
-                        f"{humanml_id or ''}\t{split}"
-                    )
-                    for n, (origin, cap) in enumerate(clip_caps):
-                        caption_rows.append(f"{clip_id}\t{n}\t{origin}\t{cap.text}")
-                        origins[origin] += 1
-                        vocabulary.update(re.findall(r"[a-z']+", cap.text.lower()))
-                    if clip_joints is window:  # count each take's motion once, not its mirror
-                        frames_total += len(f)
+                row = f"{trial}\t{subject}\t{form}\t{path.name}\t{native_fps:g}\t{start}\t{end}\t{humanml_id or ''}"
+                captions_of = partial(_captions_for_window, tables, trial, humanml_id, take_frames=len(joints))
+                emit(f"{trial}_{k:02d}", joints[start:end], captions_of, splits[subject], "cmu", row, subject)
+        for src, ls in labelled.items():
+            per_take: Counter = Counter()
+            for w in tqdm(ls.windows, desc=f"writing {src} clips", unit="clip"):
+                k = per_take[w.clip_stem]
+                per_take[w.clip_stem] += 1
+                row = f"{w.take_id}\t{w.subject}\t{w.form}\t{w.file}\t{w.native_fps:g}\t{w.start}\t{w.end}\t"
+                captions_of = partial(_label_and_motion_captions, f"{src}_label", w.captions)
+                split = labelled_splits[src][w.split_unit]
+                emit(f"{w.clip_stem}_{k:02d}", w.joints, captions_of, split, src, row, w.split_unit)
         n_clips = sum(len(v) for v in writer.splits.values())
+        frames_total = sum(c["frames"] for c in per_source.values())
         stats = {
-            "takes_found": len(takes),
-            "takes_imported": len(loaded),
+            "sources": list(sources),
+            "takes_found": len(takes) + sum(ls.takes_found for ls in labelled.values()),
+            "takes_imported": len(loaded) + sum(ls.takes_imported for ls in labelled.values()),
             "takes_failed": len(failures),
             "clips": n_clips,
             "clips_per_split": {s: len(v) for s, v in writer.splits.items()},
@@ -277,7 +343,16 @@ def build_cmu_corpus(
             "captions_by_origin": dict(origins),
             "vocabulary": len(vocabulary),
             "forms": dict(Counter(form for _, form, _, _ in loaded.values())),
-        }
+            "per_source": {
+                s: {"clips": c["clips"], "minutes_without_mirrors": round(c["frames"] / TARGET_FPS / 60, 2),
+                    "captions": c["captions"], "clips_per_split": {k: c[f"clips_{k}"] for k in SPLITS},
+                    "split_units_per_split": dict(Counter((labelled_splits.get(s) or splits).values()))}
+                | ({"files": labelled[s].takes_found, "files_imported": labelled[s].takes_imported,
+                    "takes_after_joining": labelled[s].takes_joined, "takes_too_short": labelled[s].too_short}
+                   if s in labelled else {"takes": len(loaded)})
+                for s, c in per_source.items()
+            },
+        }  # fmt: skip
         writer.info.statistics = stats
         writer.finish(
             extra_files={
@@ -290,6 +365,31 @@ def build_cmu_corpus(
         writer.abort()
         raise
     return {"statistics": stats, "failures": failures}
+
+
+def _dataset_info(sources: Sequence[str], licences: dict) -> DatasetInfo:
+    """dataset.json: CMU alone as before; a mix names every source's licence, credit and share-alike terms."""
+    summary = [licences[s].as_dict() for s in sources]
+    if tuple(sources) == ("cmu",):
+        return DatasetInfo(
+            name="cmu", source="CMU Graphics Lab Motion Capture Database", caption_kind="curated",
+            licence=CMU_LICENCE, commercial_use=True, acknowledgement=CMU_ACK, sources=summary,
+            description="CMU mocap takes as SMPL-22 HumanML3D features; captions from HumanML3D, KIT-ML, CMU "
+            "descriptions and the motion itself (origins in captions.tsv).",
+        )  # fmt: skip
+    share_alike = [licences[s].name for s in sources if licences[s].share_alike]
+    licence = "; ".join(f"{licences[s].name}: {licences[s].licence}" for s in sources)
+    if share_alike:
+        licence += f". Share-alike ({', '.join(share_alike)}): keep the credits and the same licence on copies " \
+                   "and adaptations"
+    return DatasetInfo(
+        name="_".join(sources), source="; ".join(licences[s].name for s in sources), caption_kind="curated",
+        licence=licence, commercial_use=all(licences[s].commercial_use for s in sources),
+        acknowledgement=" ".join(licences[s].attribution for s in sources), sources=summary,
+        description="Mocap takes of " + ", ".join(licences[s].name for s in sources) + " as SMPL-22 HumanML3D "
+        "features; captions from HumanML3D, KIT-ML, CMU descriptions, the HDM05/ACCAD action labels and the motion "
+        "itself (origins in captions.tsv; each clip's source and licence in corpus_index.tsv).",
+    )  # fmt: skip
 
 
 # --- Bandai Namco Research Motion Dataset (CC BY-NC 4.0: never in a shipped model) ---------
@@ -393,8 +493,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--out", type=Path, required=True, help="dataset folder to write")
     parser.add_argument(
-        "--source", choices=("cmu", "bandai"), default="cmu",
-        help="which corpus (default: %(default)s); bandai is CC BY-NC 4.0 and is tagged non-commercial",
+        "--source", choices=("all", "cmu", *LABELLED_SOURCES, "bandai"), default="all",
+        help="which corpus (default: %(default)s = CMU plus HDM05 and ACCAD where --data holds them, in one dataset); "
+        "bandai is CC BY-NC 4.0 and is tagged non-commercial",
     )  # fmt: skip
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     parser.add_argument("--no-mirror", action="store_true", help="do not add mirrored 'M' copies")
@@ -410,13 +511,17 @@ def run(args: argparse.Namespace) -> int:
         result = build_bandai_corpus(root, args.out, overwrite=args.overwrite, mirror=not args.no_mirror)
         print("note: the Bandai Namco corpus is CC BY-NC 4.0; a model trained on it is non-commercial", file=sys.stderr)
     else:
-        result = build_cmu_corpus(
-            args.data, args.out, overwrite=args.overwrite, mirror=not args.no_mirror, limit=args.limit,
-            takes_per_subject=args.takes_per_subject,
+        sources = held_sources(args.data) if args.source == "all" else (args.source,)
+        result = build_corpus(
+            args.data, args.out, sources=sources, overwrite=args.overwrite, mirror=not args.no_mirror,
+            limit=args.limit, takes_per_subject=args.takes_per_subject,
         )  # fmt: skip
     for line in result["failures"]:
         print(f"failed: {line}", file=sys.stderr)
     stats = result["statistics"]
     n_clips = sum(stats["clips_per_split"].values())
     print(f"wrote {args.out}: {n_clips} clips ({stats['clips_per_split']}), {len(result['failures'])} takes failed")
+    for source, s in stats.get("per_source", {}).items():
+        print(f"  {source}: {s['clips']} clips, {s['minutes_without_mirrors']} min (without mirrors), "
+              f"{s['captions']} captions")
     return 0

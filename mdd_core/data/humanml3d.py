@@ -50,6 +50,7 @@ class DatasetInfo:
     description: str = ""
     statistics: dict = field(default_factory=dict)
     acknowledgement: str = ""
+    sources: list = field(default_factory=list)  # per source: name, licence, commercial_use, share_alike, attribution
 
     def __post_init__(self) -> None:
         if self.caption_kind not in CAPTION_KINDS:
