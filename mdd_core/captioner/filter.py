@@ -162,6 +162,7 @@ def build_automatic_dataset(captions: dict[str, list[str]], source: HumanML3DFol
     info = DatasetInfo(
         name=out.name, skeleton=src.skeleton, fps=src.fps, source=src.source, caption_kind="automatic",
         licence=src.licence, commercial_use=src.commercial_use, acknowledgement=src.acknowledgement,
+        sources=list(src.sources),
         description=f"Motions of {src.name} with machine captions kept when MM-Dist <= {threshold.value:.4g} "
                     f"({threshold.rule}); see wmc.json.",
     )

@@ -156,10 +156,12 @@ def load_sources(specs: Sequence[SourceSpec], frames_per_token: int, min_tokens:
 
 
 def training_data_record(sources: Sequence[Source]) -> list[dict]:
-    """What ``model_index.json`` records about the training data (SPEC §11)."""
+    """What ``model_index.json`` records about the training data (SPEC §11), credits and per-source
+    licence terms (share-alike included) carried over from each ``dataset.json``."""
     return [{"name": s.info.name, "source": s.info.source, "caption_kind": s.info.caption_kind,
              "licence": s.info.licence, "commercial_use": s.info.commercial_use, "weight": s.weight,
-             "caption_drop": s.caption_drop, "train_items": len(s.train)} for s in sources]
+             "caption_drop": s.caption_drop, "train_items": len(s.train),
+             "acknowledgement": s.info.acknowledgement, "sources": list(s.info.sources)} for s in sources]
 
 
 # ---------------------------------------------------------------------------
