@@ -162,3 +162,11 @@ def test_mm_dist_scorer_is_the_distance_of_evaluator_embeddings():
     np.testing.assert_allclose(d, torch.linalg.vector_norm(text - motion, dim=-1).numpy(), rtol=1e-5)
     assert d[0] != d[1]
     np.testing.assert_allclose(scorer.clip_distances(features, caps), d)  # the tagger gives the same tokens
+
+
+def test_filter_keeps_the_credits_and_share_alike_terms(tmp_path):
+    terms = [{"name": "HDM05 motion capture database", "licence": "CC BY-SA 3.0 Unported", "share_alike": True}]
+    source = HumanML3DFolder(write_dataset(tmp_path / "mixed", acknowledgement="obtained from HDM05", sources=terms))
+    build_automatic_dataset(AUTO, source, WordCountScorer(), Threshold(4.0, "absolute"), tmp_path / "auto")
+    auto = HumanML3DFolder(tmp_path / "auto")
+    assert auto.info.acknowledgement == "obtained from HDM05" and auto.info.sources == terms
