@@ -6,7 +6,7 @@
     python3 build.py demo [ARGS]      generate an animation from a prompt with the embedded default model
     python3 build.py lint             ruff only
     python3 build.py addon            zip the Blender add-on into dist/
-    python3 build.py corpus [ARGS]    rebuild the CMU corpus from ../shared/data (see README)
+    python3 build.py corpus [ARGS]    rebuild the CMU + HDM05 + ACCAD corpus from ../shared/data (see README)
 
 Every command makes the environment first; that step is idempotent and takes well under a
 second when nothing changed (a stamp file records what was installed). Only the standard

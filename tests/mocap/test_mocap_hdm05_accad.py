@@ -95,3 +95,18 @@ def test_every_hdm05_actor_and_some_accad_takes_in_the_shared_data() -> None:
         lying = name.endswith("CrawlForward")
         head_above = joints[:, J("head"), 1] - joints[:, J("pelvis"), 1]
         assert (head_above.mean() < 0.3) if lying else np.all(head_above > 0.4), name
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (SHARED / "hdm05").is_dir(), reason=f"shared mocap data not at {SHARED}")
+def test_every_hdm05_and_accad_file_imports() -> None:
+    from collections import Counter
+
+    from mdd_core.mocap.check import check_folders
+
+    report = check_folders([SHARED / "hdm05", SHARED / "accad"])
+    assert report.failures == []
+    assert Counter((r.rig, r.source_fps, r.fps_source) for r in report.results) == {
+        ("cmu_asf", 120.0, "file name"): 287,
+        ("accad", 30.0, "header"): 69,
+    }
