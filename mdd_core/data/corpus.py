@@ -3,9 +3,9 @@
 HDM05 and ACCAD (labelled sets: :mod:`mdd_core.data.labelled_sets`) enter the same dataset, each
 split on its own (HDM05 by actor, ACCAD by take), captioned from their action labels
 (:mod:`mdd_core.data.label_captions`) and the motion; every clip's source and licence are in
-``corpus_index.tsv`` and the licence summary is ``dataset.json``'s ``sources``. The CMU recipe:
+``corpus_index.tsv`` and the licence summary is ``dataset.json``'s ``sources``.
 
-The recipe (also in the README, with the statistics of the build):
+The CMU recipe (also in the README, with the statistics of the build):
 
 1. **Takes.** Every CMU trial found under the source folder, in any form (ASF/AMC, and the
    cgspeed MotionBuilder, 3dsMax and Daz BVH conversions; plain or ``.xz``), one take per
