@@ -25,7 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "corpus": ("mdd_core.data.corpus", "build the CMU + HDM05 + ACCAD (or Bandai Namco) corpus from mocap"),
     "train-vq": ("mdd_core.vq.train", "train the motion VQ-VAE (tokenizer) on a HumanML3D-layout dataset"),
     "tokenize": ("mdd_core.vq.tokenize", "encode a dataset into a token cache with a trained VQ-VAE"),
-    "train": ("mdd_core.diffusion.train", "train the HSA text head and the denoiser on token caches"),
+    "train": ("mdd_core.train_cmd", "train the HSA text head and the denoiser on token caches"),
     "train-eval": ("mdd_core.evaluation.train", "train Guo et al.'s text-motion evaluator on a dataset"),
     "curves": ("mdd_core.training.curves", "plot training curves of runs (metrics.jsonl) to a PNG"),
     "eval": ("mdd_core.eval_cmd", "score real motion, the VQ-VAE and pipelines (Table 2 protocol)"),

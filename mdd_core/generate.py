@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from mdd_core.assets import DEFAULT_MODEL_DIR
-from mdd_core.config import atomic_path, atomic_write_text
 from mdd_core.errors import CheckpointError
+from mdd_core.io import atomic_path, atomic_write_text
 from mdd_core.request import DEFAULT_OVERLAP_TOKENS, GenerationRequest, ModelLimits, parse_segment, read_segments
 
 FORMATS = ("npy", "bvh", "gif", "mp4", "png")

@@ -37,16 +37,16 @@ from tqdm import tqdm
 
 from mdd_core import __version__
 from mdd_core.assets import DEFAULT_MODEL_DIR
-from mdd_core.config import atomic_write_text
 from mdd_core.diffusion.denoiser import Denoiser
 from mdd_core.diffusion.sampling import sample_tokens
 from mdd_core.diffusion.schedule import MaskReplaceSchedule
 from mdd_core.errors import CheckpointError, GenerationCancelled
+from mdd_core.io import atomic_folder, atomic_write_text, load_module_state, read_json
+from mdd_core.pretrained import CONFIG_NAME, WEIGHTS_NAME
 from mdd_core.representation import features_to_joints
 from mdd_core.request import ModelLimits
 from mdd_core.skeleton import get_skeleton
 from mdd_core.text.hsa import HSAConfig, HSATextEncoder
-from mdd_core.training.checkpoint import atomic_folder, load_module_state, read_json
 from mdd_core.validation import (
     GUIDANCE_RULES,
     check_length,
@@ -61,8 +61,6 @@ from mdd_core.vq.model import VQVAE
 
 INDEX_NAME = "model_index.json"
 INDEX_FORMAT_VERSION = 1
-CONFIG_NAME = "config.json"
-WEIGHTS_NAME = "model.safetensors"
 # component name -> (module, class): the only classes a pipeline folder may name.
 COMPONENTS: dict[str, tuple[str, str]] = {
     "vq_vae": ("mdd_core.vq.model", "VQVAE"),

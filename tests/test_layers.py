@@ -17,8 +17,8 @@ PACKAGE = ROOT / "mdd_core"
 
 # Lowest first. Units in one layer may import each other, never in a circle.
 LAYERS: list[tuple[str, set[str]]] = [
-    ("base", {"__init__", "errors", "config", "assets", "resources", "device", "validation", "request", "skeleton",
-              "rotation", "kinematics", "representation"}),
+    ("base", {"__init__", "errors", "io", "config", "pretrained", "assets", "resources", "device", "validation",
+              "request", "skeleton", "rotation", "kinematics", "representation"}),
     ("mocap", {"mocap"}),
     ("data", {"data"}),
     ("training", {"training"}),

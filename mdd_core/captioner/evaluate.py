@@ -393,7 +393,7 @@ def markdown_table(report: dict[str, Any]) -> str:
 def write_report(out: str | Path, report: dict[str, Any]) -> Path:
     import json
 
-    from mdd_core.config import atomic_write_text
+    from mdd_core.io import atomic_write_text
 
     atomic_write_text(out, json.dumps(report, indent=2, ensure_ascii=False) + "\n")
     return Path(out)

@@ -76,7 +76,7 @@ def read_captions_tsv(path: str | os.PathLike) -> dict[str, list[str]]:
 
 def _resume_partial(partial: Path) -> dict[str, list[str]]:
     """Captions of an interrupted run; its last clip may be cut short, so it is dropped and redone."""
-    from mdd_core.config import atomic_write_text
+    from mdd_core.io import atomic_write_text
 
     if not partial.is_file():
         partial.parent.mkdir(parents=True, exist_ok=True)

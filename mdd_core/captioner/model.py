@@ -41,7 +41,8 @@ from torch import nn
 
 from mdd_core.config import ConfigBase
 from mdd_core.errors import CheckpointError
-from mdd_core.training.checkpoint import atomic_folder, load_tensors, save_tensors
+from mdd_core.io import load_tensors
+from mdd_core.pretrained import WEIGHTS_NAME, PretrainedMixin
 
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)  # BLIP-2's image normalisation (OpenAI CLIP's)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -210,8 +211,12 @@ def clean_caption(text: str) -> str:
 # -- the model -----------------------------------------------------------------------------------------
 
 
-class MotionCaptioner(nn.Module):
+class MotionCaptioner(PretrainedMixin, nn.Module):
     """Frames (B, F, 3, S, S) -> caption logits; :meth:`loss` for training, :meth:`sample` for captions."""
+
+    config_class = CaptionerConfig
+    component_name = "captioner"
+
 
     def __init__(self, config: CaptionerConfig, tokenizer,  # noqa: ANN001 - a HF tokenizer
                  *, pretrained_weights: bool = True) -> None:
@@ -435,29 +440,23 @@ class MotionCaptioner(nn.Module):
             state = {k: v for k, v in state.items() if not k.startswith("language_model.")}
         return state
 
-    def save_pretrained(self, folder: str | os.PathLike) -> Path:
-        """``config.json``, ``model.safetensors`` and ``tokenizer/``, written to a temporary folder and renamed."""
-        folder = Path(folder)
-        with atomic_folder(folder) as tmp:
-            self.config.save(tmp / "config.json")
-            save_tensors(tmp / "model.safetensors", self._saved_state(), metadata={"format": "pt"})
-            self.tokenizer.save_pretrained(str(tmp / "tokenizer"))
-        return folder
+    def weights_to_save(self) -> dict[str, torch.Tensor]:
+        return self._saved_state()
+
+    def write_extra(self, folder: Path) -> None:
+        self.tokenizer.save_pretrained(str(folder / "tokenizer"))
 
     @classmethod
-    def from_pretrained(cls, folder: str | os.PathLike, device: str = "cpu") -> MotionCaptioner:
+    def build_from_config(cls, config: CaptionerConfig, folder: Path) -> MotionCaptioner:
         from transformers import AutoTokenizer
 
-        folder = Path(folder)
-        if not (folder / "config.json").is_file():
-            raise CheckpointError(f"{folder}: not a captioner folder (no config.json)")
-        config = CaptionerConfig.load(folder / "config.json")
         if not (folder / "tokenizer").is_dir():
             raise CheckpointError(f"{folder}: tokenizer/ folder missing")
         # every weight comes from the folder: a warm-started language side need not be read twice
-        model = cls(config, AutoTokenizer.from_pretrained(str(folder / "tokenizer")), pretrained_weights=False)
-        load_weights(model, load_tensors(folder / "model.safetensors"), str(folder / "model.safetensors"))
-        return model.to(device).eval()
+        return cls(config, AutoTokenizer.from_pretrained(str(folder / "tokenizer")), pretrained_weights=False)
+
+    def load_pretrained_weights(self, folder: Path) -> None:
+        load_weights(self, load_tensors(folder / WEIGHTS_NAME), str(folder / WEIGHTS_NAME))
 
 
 def _sentence_encoder_width(config: CaptionerConfig) -> int:

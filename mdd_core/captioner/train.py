@@ -32,11 +32,11 @@ from mdd_core.captioner.model import (
     build_word_tokenizer,
     load_pretrained_tokenizer,
 )
-from mdd_core.config import ConfigBase, atomic_write_text
+from mdd_core.config import ConfigBase
 from mdd_core.data.humanml3d import HumanML3DFolder
 from mdd_core.errors import DatasetError
+from mdd_core.io import atomic_folder, atomic_write_text
 from mdd_core.training import ddp
-from mdd_core.training.checkpoint import atomic_folder
 from mdd_core.training.loop import LoopConfig, fit
 from mdd_core.training.sampler import EpochSampler, shard
 

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mdd_core.config import atomic_write_text
 from mdd_core.errors import DatasetError
+from mdd_core.io import atomic_write_text
 from mdd_core.skeleton import get_skeleton
 
 SPLITS = ("train", "val", "test")

@@ -31,10 +31,9 @@ import numpy as np
 import torch
 from safetensors import safe_open
 
-from mdd_core.config import atomic_path
 from mdd_core.data.humanml3d import DatasetInfo, HumanML3DFolder
 from mdd_core.errors import CheckpointError, DatasetError
-from mdd_core.training.checkpoint import load_tensors, read_json, save_tensors
+from mdd_core.io import atomic_path, load_tensors, read_json, save_tensors
 from mdd_core.vq.tokenize import load_token_split
 
 DEFAULT_CAPTION_DROP = {"curated": 0.05, "automatic": 0.95}

@@ -18,20 +18,14 @@ the schedule's distributions.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from mdd_core.config import ConfigBase
-from mdd_core.errors import CheckpointError
-from mdd_core.training.checkpoint import atomic_folder, load_module_state, save_tensors
-
-CONFIG_NAME = "config.json"
-WEIGHTS_NAME = "model.safetensors"
+from mdd_core.pretrained import PretrainedMixin
 
 
 @dataclass
@@ -169,8 +163,12 @@ class TextCache:
     attn_mask: torch.Tensor | None = None  # the additive (B, 1, 1, L) mask; None when every token counts
 
 
-class Denoiser(nn.Module):
+class Denoiser(PretrainedMixin, nn.Module):
     """x_0 predictor: ``forward(x_t, t, condition, condition_mask)`` -> (B, K, N) logits."""
+
+    config_class = DenoiserConfig
+    component_name = "denoiser"
+
 
     def __init__(self, config: DenoiserConfig) -> None:
         super().__init__()
@@ -250,17 +248,3 @@ class Denoiser(nn.Module):
 
     # -- saving ---------------------------------------------------------------
 
-    def save_pretrained(self, folder: str | os.PathLike) -> None:
-        """Write ``config.json`` and ``model.safetensors`` to ``folder`` atomically."""
-        with atomic_folder(folder) as tmp:
-            self.config.save(tmp / CONFIG_NAME)
-            save_tensors(tmp / WEIGHTS_NAME, self.state_dict(), metadata={"format": "pt"})
-
-    @classmethod
-    def from_pretrained(cls, folder: str | os.PathLike, device: str | torch.device = "cpu") -> Denoiser:
-        folder = Path(folder)
-        if not folder.is_dir():
-            raise CheckpointError(f"{folder}: denoiser folder not found")
-        model = cls(DenoiserConfig.load(folder / CONFIG_NAME))
-        load_module_state(model, folder / WEIGHTS_NAME)
-        return model.to(device).eval()

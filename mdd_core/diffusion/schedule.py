@@ -35,9 +35,7 @@ posterior wherever both are defined; tests compare them):
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -45,13 +43,13 @@ import torch.nn.functional as F
 
 from mdd_core.config import ConfigBase
 from mdd_core.errors import CheckpointError
+from mdd_core.pretrained import PretrainedMixin
 
 # log of VQ-Diffusion's "zero" (one-hot vectors are clamped at 1e-30 before the log).
 LOG_ZERO = math.log(1e-30)
 # Posteriors are clamped to [LOG_CLAMP, 0] as in VQ-Diffusion (keeps everything finite).
 LOG_CLAMP = -70.0
 
-CONFIG_NAME = "config.json"
 
 
 # ---------------------------------------------------------------------------
@@ -150,13 +148,18 @@ class ScheduleLoss:
 # ---------------------------------------------------------------------------
 
 
-class MaskReplaceSchedule:
+class MaskReplaceSchedule(PretrainedMixin):
     """Forward process, posteriors, loss terms and sampling step of mask-and-replace diffusion.
 
     No parameters and no network: the trainer passes the denoiser's x0 prediction in. The
     importance-sampling statistics (``lt_history``, ``lt_count``) are state; save them with
     ``state_dict()`` for an exact resume.
     """
+
+    config_class = ScheduleConfig
+    component_name = "schedule"
+    has_weights = False
+
 
     def __init__(self, config: ScheduleConfig | None = None, **overrides) -> None:
         if config is None:
@@ -534,13 +537,3 @@ class MaskReplaceSchedule:
                 raise CheckpointError(f"schedule state {name}: shape {tuple(value.shape)}, expected {tuple(shape)}")
             setattr(self, name, value.detach().to(device="cpu", dtype=dtype).clone())
 
-    def save_pretrained(self, folder: str | os.PathLike) -> None:
-        """Write ``folder/config.json`` (the schedule has no weights)."""
-        self.config.save(Path(folder) / CONFIG_NAME)
-
-    @classmethod
-    def from_pretrained(cls, folder: str | os.PathLike) -> MaskReplaceSchedule:
-        path = Path(folder)
-        if not path.is_dir():
-            raise CheckpointError(f"{path}: schedule folder not found")
-        return cls(ScheduleConfig.load(path / CONFIG_NAME))

@@ -8,12 +8,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-from mdd_core.config import atomic_write_text
 from mdd_core.data.pos import get_tagger
 from mdd_core.errors import CheckpointError
 from mdd_core.evaluation.evaluator import MotionTextEvaluator
 from mdd_core.evaluation.words import WordVectorizer
-from mdd_core.training.checkpoint import atomic_folder, read_json
+from mdd_core.io import atomic_folder, atomic_write_text, read_json
 
 __all__ = ["EvaluatorBundle", "save_evaluator_bundle", "load_evaluator_bundle", "load_evaluation"]
 
@@ -34,19 +33,11 @@ def save_evaluator_bundle(folder: str | Path, evaluator: MotionTextEvaluator, wo
         raise ValueError(f"word vectors are {words.dim}-d but the evaluator expects {evaluator.config.dim_word}")
     folder = Path(folder)
     with atomic_folder(folder) as tmp:
-        save_pretrained_into(tmp, evaluator)
+        evaluator.write_pretrained(tmp)
         words.save(tmp)
         atomic_write_text(tmp / "text.json", json.dumps(text, indent=2) + "\n")
         atomic_write_text(tmp / "training.json", json.dumps(training, indent=2) + "\n")
     return folder
-
-
-def save_pretrained_into(tmp: Path, evaluator: MotionTextEvaluator) -> None:
-    # save_pretrained writes its own atomic folder; move its files up into the one being assembled.
-    evaluator.save_pretrained(tmp / "weights")
-    for f in (tmp / "weights").iterdir():
-        f.rename(tmp / f.name)
-    (tmp / "weights").rmdir()
 
 
 def load_evaluator_bundle(folder: str | Path, device: str = "cpu") -> EvaluatorBundle:

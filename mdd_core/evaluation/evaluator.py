@@ -25,7 +25,8 @@ from torch.nn.utils.rnn import pack_padded_sequence
 
 from mdd_core.config import ConfigBase
 from mdd_core.errors import CheckpointError
-from mdd_core.training.checkpoint import atomic_folder, load_tensors, save_tensors
+from mdd_core.io import load_tensors, save_tensors
+from mdd_core.pretrained import WEIGHTS_NAME, PretrainedMixin
 
 NUM_CONTACT_DIMS = 4  # the foot contacts are not fed to the movement encoder
 
@@ -170,8 +171,12 @@ def _as_tensor(x, dtype: torch.dtype, device: torch.device, name: str) -> torch.
 _COMPONENTS = ("movement_encoder", "text_encoder", "motion_encoder")
 
 
-class MotionTextEvaluator(nn.Module):
+class MotionTextEvaluator(PretrainedMixin, nn.Module):
     """The three encoders plus the evaluator's own normalisation (``mean``/``std`` buffers, (dim_pose,))."""
+
+    config_class = EvaluatorConfig
+    component_name = "evaluator"
+
 
     def __init__(self, config: EvaluatorConfig) -> None:
         super().__init__()
@@ -294,27 +299,19 @@ class MotionTextEvaluator(nn.Module):
 
     # -- the project's format ----------------------------------------------------------------------
 
-    def save_pretrained(self, folder: str | os.PathLike) -> None:
-        """Write ``config.json``, ``model.safetensors`` and ``normalisation.safetensors`` atomically."""
-        weights = {k: v for k, v in self.state_dict().items() if k not in ("mean", "std")}
-        with atomic_folder(folder) as tmp:
-            self.config.save(tmp / "config.json")
-            save_tensors(tmp / "model.safetensors", weights, metadata={"format": "pt"})
-            save_tensors(tmp / "normalisation.safetensors", {"mean": self.mean, "std": self.std})
+    def weights_to_save(self) -> dict[str, torch.Tensor]:
+        return {k: v for k, v in self.state_dict().items() if k not in ("mean", "std")}
 
-    @classmethod
-    def from_pretrained(cls, folder: str | os.PathLike, device: str = "cpu") -> MotionTextEvaluator:
-        folder = Path(folder)
-        if not folder.is_dir():
-            raise CheckpointError(f"{folder}: evaluator folder not found")
-        model = cls(EvaluatorConfig.load(folder / "config.json"))
-        weights = load_tensors(folder / "model.safetensors")
+    def write_extra(self, folder: Path) -> None:
+        save_tensors(folder / "normalisation.safetensors", {"mean": self.mean, "std": self.std})
+
+    def load_pretrained_weights(self, folder: Path) -> None:
+        weights = load_tensors(folder / WEIGHTS_NAME)
         stats_path = folder / "normalisation.safetensors"
         stats = load_tensors(stats_path)
         if set(stats) != {"mean", "std"}:
             raise CheckpointError(f"{stats_path}: expected tensors 'mean' and 'std', found {sorted(stats)}")
-        _load_strict(model, {**weights, **stats}, str(folder / "model.safetensors"))
-        return model.to(device).eval()
+        _load_strict(self, {**weights, **stats}, str(folder / WEIGHTS_NAME))
 
 
 def _find_official_file(path: Path) -> Path:

@@ -204,7 +204,7 @@ def pipeline_source(pipe: Any, scale: float, steps: int, *, name: str | None = N
         for c, k in enumerate(range(0, len(items), per_call)):
             chunk = items[k : k + per_call]
             lengths = [min(max(it.length, pipe.min_frames), pipe.max_frames) for it in chunk]
-            res = pipe([it.caption for it in chunk], length=lengths, samples=samples, scale=scale, steps=steps,
+            res = pipe([it.caption for it in chunk], frames=lengths, samples=samples, scale=scale, steps=steps,
                        seed=derive_seed(seed, c))
             out += [res.features[r, : min(chunk[r // samples].length, int(res.lengths[r]))] for r in range(len(res))]
         return out

@@ -12,8 +12,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from mdd_core.config import atomic_write_text
 from mdd_core.evaluation.protocol import ProtocolResult
+from mdd_core.io import atomic_write_text
 
 # (key, header) in the paper's order: Methods | R-Precision Top-1 Top-2 Top-3 | FID | MM-Dist | Diversity | MModality
 COLUMNS = (("top1", "R-Precision Top-1 ↑"), ("top2", "Top-2 ↑"), ("top3", "Top-3 ↑"), ("fid", "FID ↓"),

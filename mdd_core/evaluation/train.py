@@ -40,11 +40,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mdd_core.config import ConfigBase, atomic_write_text
+from mdd_core.config import ConfigBase
 from mdd_core.data.humanml3d import HumanML3DFolder
 from mdd_core.data.pos import get_tagger
 from mdd_core.errors import DatasetError
-from mdd_core.evaluation.bundle import save_evaluator_bundle, save_pretrained_into
+from mdd_core.evaluation.bundle import save_evaluator_bundle
 from mdd_core.evaluation.data import FEAT_BIAS, MatchBatch, MatchingSet, WindowSet, evaluator_statistics, load_windows
 from mdd_core.evaluation.evaluator import (
     NUM_CONTACT_DIMS,
@@ -56,8 +56,8 @@ from mdd_core.evaluation.evaluator import (
 from mdd_core.evaluation.metrics import mm_dist, r_precision
 from mdd_core.evaluation.words import WordVectorizer
 from mdd_core.evaluation.wordvec_build import DEFAULT_BACKBONE, build_word_vectors, describe_source, vocabulary_words
+from mdd_core.io import atomic_folder, atomic_write_text, read_json
 from mdd_core.training import ddp
-from mdd_core.training.checkpoint import atomic_folder, read_json
 from mdd_core.training.loop import FitResult, LoopConfig, fit
 from mdd_core.training.sampler import EpochSampler
 
@@ -358,7 +358,7 @@ def _train_matching(opts: TrainEvalOptions, splits: dict[str, MatchingSet], word
 
     def save_finest(step: int, metrics: dict) -> None:
         with atomic_folder(finest) as tmp:
-            save_pretrained_into(tmp, model.evaluator)
+            model.evaluator.write_pretrained(tmp)
             atomic_write_text(tmp / "finest.json", json.dumps({"step": step, "epoch": step / per_epoch,
                                                                **metrics}, indent=2) + "\n")
 

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mdd_core.config import atomic_write_text
 from mdd_core.errors import CheckpointError
+from mdd_core.io import atomic_write_text
 
 POS_ENUMERATOR: dict[str, int] = {
     "VERB": 0, "NOUN": 1, "DET": 2, "ADP": 3, "NUM": 4, "AUX": 5, "PRON": 6, "ADJ": 7, "ADV": 8,

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 
 from mdd_core import rotation
-from mdd_core.config import atomic_write_text
 from mdd_core.export import joint_rotations as jr
+from mdd_core.io import atomic_write_text
 from mdd_core.skeleton import SMPL22_JOINT_NAMES
 
 UNITS = {"cm": 100.0, "m": 1.0}

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from mdd_core.config import atomic_path
+from mdd_core.io import atomic_path
 from mdd_core.skeleton import T2M, T2M_LEFT_JOINTS, T2M_RIGHT_JOINTS
 
 GRID_STEP_M = 0.5

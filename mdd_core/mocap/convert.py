@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mdd_core.config import atomic_path
 from mdd_core.errors import MotionFormatError
+from mdd_core.io import atomic_path
 from mdd_core.mocap.asf_amc import ASFSkeleton, amc_world_positions, read_amc, read_asf
 from mdd_core.mocap.bvh import BVHData, bvh_world_positions, read_bvh
 from mdd_core.mocap.fps import resolve_fps, trial_id

@@ -1,106 +1,24 @@
-"""Folders on disk: written atomically, read back strictly, never through pickle.
+"""Training checkpoints: written atomically, read back strictly, never through pickle.
 
-A model folder holds ``config.json`` and ``model.safetensors``. A training checkpoint adds
-``state.safetensors`` (tensors: optimiser moments, RNG states, EMA weights) and ``state.json``
+A model folder holds ``config.json`` and ``model.safetensors`` (``mdd_core.pretrained``). A training
+checkpoint adds ``state.safetensors`` (tensors: optimiser moments, RNG states, EMA weights) and ``state.json``
 (scalars: step, optimiser hyper-parameters, data position). Folders are written to a temporary
 sibling and renamed into place, so a reader sees a complete folder or none (SPEC §9, §10).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import shutil
-import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
 
-from mdd_core.config import read_json  # noqa: F401  (re-exported: callers import it from here)
 from mdd_core.errors import CheckpointError
-
-
-@contextlib.contextmanager
-def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary folder next to ``path``; on success it replaces ``path`` by renames.
-
-    On an exception (or a kill) the temporary folder is removed (or left as a hidden
-    ``.name.tmp-*`` sibling that :func:`remove_stale_temporaries` cleans up); ``path`` is untouched.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
-    try:
-        yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        for root, _dirs, files in os.walk(tmp):  # subfolders too (a pipeline has one per component)
-            os.chmod(root, 0o777 & ~umask)  # mkdtemp/mkstemp make private 0700/0600 entries
-            for name in files:  # flush file contents before the rename makes them visible
-                f = Path(root) / name
-                os.chmod(f, 0o666 & ~umask)
-                with open(f, "rb") as fh:
-                    os.fsync(fh.fileno())
-        if path.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
-            os.replace(path, old / path.name)
-            os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def remove_stale_temporaries(folder: str | os.PathLike) -> None:
-    """Delete ``.*.tmp-*`` / ``.*.old-*`` leftovers of writes that were killed midway."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        return
-    for p in folder.iterdir():
-        if p.name.startswith(".") and (".tmp-" in p.name or ".old-" in p.name) and p.is_dir():
-            shutil.rmtree(p, ignore_errors=True)
-
-
-def save_tensors(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor], metadata: dict[str, str] | None = None):
-    """Save tensors to safetensors (contiguous CPU copies; shared storage is fine)."""
-    save_file({k: v.detach().cpu().contiguous().clone() for k, v in tensors.items()}, str(path), metadata=metadata)
-
-
-def load_tensors(path: str | os.PathLike) -> dict[str, torch.Tensor]:
-    """Load a safetensors file; a missing or corrupt file is a :class:`CheckpointError` naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: file not found")
-    try:
-        return load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
-
-
-def load_module_state(module: torch.nn.Module, path: str | os.PathLike) -> None:
-    """Load ``path`` into ``module`` strictly: missing/unexpected keys or shape mismatches are errors."""
-    state = load_tensors(path)
-    own = module.state_dict()
-    missing = sorted(set(own) - set(state))
-    unexpected = sorted(set(state) - set(own))
-    if missing or unexpected:
-        raise CheckpointError(
-            f"{path}: weights do not match {type(module).__name__} "
-            f"(missing {missing[:5]}{'...' if len(missing) > 5 else ''}, "
-            f"unexpected {unexpected[:5]}{'...' if len(unexpected) > 5 else ''})"
-        )
-    wrong = [f"{k} {tuple(state[k].shape)} != {tuple(v.shape)}" for k, v in own.items() if state[k].shape != v.shape]
-    if wrong:
-        raise CheckpointError(f"{path}: shape mismatch for {type(module).__name__}: {', '.join(wrong[:5])}")
-    module.load_state_dict(state, strict=True)
-
+from mdd_core.io import atomic_folder, load_tensors, read_json, remove_stale_temporaries, save_tensors
 
 # -- optimiser state without pickle -------------------------------------------------------------
 
@@ -166,7 +84,7 @@ def write_checkpoint(
     keep: int = 2,
 ) -> Path:
     """Write ``root/step_N`` atomically, then point ``root/latest`` at it, then prune old ones."""
-    from mdd_core.config import atomic_write_text
+    from mdd_core.io import atomic_write_text
 
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)

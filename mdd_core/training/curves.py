@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mdd_core.config import atomic_path
 from mdd_core.errors import DatasetError
+from mdd_core.io import atomic_path
 from mdd_core.training.logging import read_metrics
 
 SPARSE_POINTS = 15  # a series with this few points is drawn raw with markers, never smoothed

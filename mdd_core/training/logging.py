@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mdd_core.config import atomic_write_text
+from mdd_core.io import atomic_write_text
 
 
 def _scalar(v: Any) -> Any:

@@ -13,15 +13,12 @@ same tokens and features alone as in any batch, up to float rounding of batched 
 from __future__ import annotations
 
 import dataclasses
-import os
-from pathlib import Path
 
 import torch
 from torch import nn
 
 from mdd_core.config import ConfigBase
-from mdd_core.errors import CheckpointError
-from mdd_core.training.checkpoint import atomic_folder, load_module_state, save_tensors
+from mdd_core.pretrained import PretrainedMixin
 from mdd_core.vq.quantizer import QuantizeEMAReset
 
 PAD_TOKEN = -1  # token id at positions past a sequence's length in encode()'s output
@@ -135,7 +132,11 @@ def _length_groups(lengths: torch.Tensor) -> list[tuple[int, torch.Tensor]]:
     return [(int(n), (lengths == n).nonzero().flatten()) for n in torch.unique(lengths).tolist()]
 
 
-class VQVAE(nn.Module):
+class VQVAE(PretrainedMixin, nn.Module):
+
+
+    config_class = VQVAEConfig
+    component_name = "VQ-VAE"
     def __init__(self, config: VQVAEConfig) -> None:
         super().__init__()
         self.config = config
@@ -246,18 +247,3 @@ class VQVAE(nn.Module):
 
     # -- disk ----------------------------------------------------------------------------------
 
-    def save_pretrained(self, folder: str | os.PathLike) -> None:
-        """Write ``config.json`` + ``model.safetensors`` to ``folder`` atomically."""
-        with atomic_folder(folder) as tmp:
-            self.config.save(tmp / "config.json")
-            save_tensors(tmp / "model.safetensors", self.state_dict(), metadata={"format": "pt"})
-
-    @classmethod
-    def from_pretrained(cls, folder: str | os.PathLike, device: str | torch.device = "cpu") -> VQVAE:
-        folder = Path(folder)
-        if not folder.is_dir():
-            raise CheckpointError(f"{folder}: VQ-VAE folder not found")
-        config = VQVAEConfig.load(folder / "config.json")
-        model = cls(config)
-        load_module_state(model, folder / "model.safetensors")
-        return model.to(device).eval()

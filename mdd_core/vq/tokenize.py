@@ -22,7 +22,7 @@ import torch
 
 from mdd_core.data.humanml3d import SPLITS, HumanML3DFolder
 from mdd_core.errors import CheckpointError
-from mdd_core.training.checkpoint import atomic_folder, load_tensors, read_json, save_tensors
+from mdd_core.io import atomic_folder, load_tensors, read_json, save_tensors
 from mdd_core.vq.model import VQVAE, VQVAEConfig
 
 CACHE_FORMAT = "mdd-token-cache"

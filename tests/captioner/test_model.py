@@ -119,7 +119,7 @@ def test_save_load_round_trip(tmp_path):
     (tmp_path / "other" / "model.safetensors").replace(folder / "model.safetensors")
     with pytest.raises(CheckpointError, match="do not fit"):
         MotionCaptioner.from_pretrained(folder)
-    with pytest.raises(CheckpointError, match="no config.json"):
+    with pytest.raises(CheckpointError, match="captioner folder not found"):
         MotionCaptioner.from_pretrained(tmp_path / "nowhere")
 
 

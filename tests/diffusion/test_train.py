@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from mdd_core.data.humanml3d import Caption, DatasetInfo, DatasetWriter
-from mdd_core.diffusion import train
+from mdd_core import train_cmd as train
 from mdd_core.diffusion.data import (
     CaptionCache,
     MixedTokenData,
@@ -242,9 +242,9 @@ import argparse, sys
 from pathlib import Path
 import torch
 torch.set_num_threads(1)
-from mdd_core.diffusion import train
+from mdd_core import train_cmd as train
 from mdd_core.training import ddp
-from mdd_core.training.checkpoint import save_tensors
+from mdd_core.io import save_tensors
 p = argparse.ArgumentParser()
 train.add_arguments(p)
 args = p.parse_args(sys.argv[1:])
@@ -266,7 +266,7 @@ def test_two_gloo_processes_agree(work, encoder, tmp_path):
     import sys
     from pathlib import Path
 
-    from mdd_core.training.checkpoint import load_tensors
+    from mdd_core.io import load_tensors
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

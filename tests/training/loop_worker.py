@@ -10,8 +10,8 @@ from pathlib import Path
 import torch
 from training_helpers import batch_fn, loop_config, make_loss_fn, tiny_vq
 
+from mdd_core.io import save_tensors
 from mdd_core.training import ddp
-from mdd_core.training.checkpoint import save_tensors
 from mdd_core.training.loop import fit
 
 

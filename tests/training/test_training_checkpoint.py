@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from mdd_core.errors import CheckpointError
+from mdd_core.io import atomic_folder
 from mdd_core.training.checkpoint import (
-    atomic_folder,
     flatten_optimizer_state,
     latest_checkpoint,
     read_checkpoint,

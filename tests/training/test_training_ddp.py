@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 from training_helpers import states_equal
 
-from mdd_core.training.checkpoint import load_tensors
+from mdd_core.io import load_tensors
 
 HERE = Path(__file__).parent
 REPO = HERE.parents[1]

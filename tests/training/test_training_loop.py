@@ -11,7 +11,8 @@ import torch
 from training_helpers import batch_fn, loop_config, make_loss_fn, states_equal, tiny_vq
 
 from mdd_core.errors import CheckpointError
-from mdd_core.training.checkpoint import latest_checkpoint, load_tensors, read_checkpoint
+from mdd_core.io import load_tensors
+from mdd_core.training.checkpoint import latest_checkpoint, read_checkpoint
 from mdd_core.training.logging import read_metrics
 from mdd_core.training.loop import fit
 from mdd_core.vq.model import VQVAE

@@ -113,12 +113,12 @@ def test_failed_save_leaves_the_old_folder(tmp_path, monkeypatch):
     m = tiny_model()
     m.save_pretrained(tmp_path / "vq")
     before = (tmp_path / "vq" / "model.safetensors").read_bytes()
-    import mdd_core.vq.model as model_mod
+    import mdd_core.pretrained as pretrained_mod  # the one save path every component goes through
 
     def boom(*a, **k):
         raise OSError("disk full")
 
-    monkeypatch.setattr(model_mod, "save_tensors", boom)
+    monkeypatch.setattr(pretrained_mod, "save_tensors", boom)
     with pytest.raises(OSError, match="disk full"):
         tiny_model(seed=3).save_pretrained(tmp_path / "vq")
     assert (tmp_path / "vq" / "model.safetensors").read_bytes() == before
