@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from mdd_core.data.humanml3d import Caption, DatasetInfo, DatasetWriter
 from mdd_core import train_cmd as train
+from mdd_core.data.humanml3d import Caption, DatasetInfo, DatasetWriter
 from mdd_core.diffusion.data import (
     CaptionCache,
     MixedTokenData,
