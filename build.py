@@ -31,7 +31,7 @@ STAMP = VENV / ".mdd-install-stamp"
 # torch is installed on its own, pinned, before anything else: its CPU wheel lies on the
 # project's machines, and any other spec lets pip's resolver fetch a multi-GB CUDA build.
 TORCH_SPEC = "torch==2.13.0"
-EXTRAS = "test,blender"
+EXTRAS = "dev"  # pyproject.toml: test + blender + the wheel build
 
 # Shared libraries that `import bpy` (and Workbench rendering) need, with the Debian
 # packages that provide them (BLENDER.md §1).
@@ -109,7 +109,7 @@ def ensure_venv() -> Path:
         log(f"creating {VENV}")
         run([sys.executable, "-m", "venv", str(VENV)])
     pip = [str(VENV_PYTHON), "-m", "pip", "install", "--disable-pip-version-check", "-q"]
-    run([*pip, "--upgrade", "pip>=24", "setuptools>=68", "wheel"])
+    run([*pip, "--upgrade", "pip>=24", "setuptools>=77", "wheel"])
     run([*pip, TORCH_SPEC])
     # --no-build-isolation: the build backend comes from the venv, so no extra download.
     run([*pip, "--no-build-isolation", "-e", f".[{EXTRAS}]", TORCH_SPEC])
@@ -199,7 +199,7 @@ def cmd_addon(args: list[str]) -> int:
         stage = Path(tmp) / "stage"
         shutil.copytree(source, stage, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         (stage / "vendor" / "mdd_core").mkdir(parents=True)
-        for name in ("__init__.py", "skeleton.py"):  # numpy only; nothing else of mdd_core runs inside Blender
+        for name in ("__init__.py", "skeleton.py", "resources.py"):  # numpy/stdlib only; nothing else runs in Blender
             shutil.copy2(ROOT / "mdd_core" / name, stage / "vendor" / "mdd_core" / name)
         shutil.copytree(ROOT / "assets" / "skeleton", stage / "vendor" / "assets" / "skeleton")
         built = Path(tmp) / target.name
@@ -208,7 +208,7 @@ def cmd_addon(args: list[str]) -> int:
         with zipfile.ZipFile(built) as zf:  # the layout both install paths rely on
             names = set(zf.namelist())
             init = zf.read("__init__.py").decode("utf-8") if "__init__.py" in names else ""
-        needed = {"blender_manifest.toml", "__init__.py", "vendor/mdd_core/skeleton.py"}
+        needed = {"blender_manifest.toml", "__init__.py", "vendor/mdd_core/skeleton.py", "vendor/mdd_core/resources.py"}
         if not needed <= names or "bl_info = {" not in init or any("__pycache__" in n for n in names):
             raise SystemExit(f"[build] {built.name}: unexpected layout (missing {sorted(needed - names)} or bl_info)")
         os.replace(built, target)

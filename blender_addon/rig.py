@@ -27,14 +27,15 @@ _PROXY_SIDES = 8  # vertices around each bone's cylinder
 
 
 def template_file() -> Path:
-    """The skeleton template next to ``mdd_core`` (``assets/skeleton/``, as ``mdd_core.representation`` finds it).
+    """The skeleton template, found as ``mdd_core.representation`` finds it (``mdd_core.resources``).
 
     Read here rather than through ``mdd_core.representation``, which needs scipy: Blender's own
-    Python has only numpy, and the add-on's zip carries just ``mdd_core.skeleton`` and this file.
+    Python has only numpy, and the add-on's zip carries just ``mdd_core.skeleton``, ``mdd_core.resources``
+    and this file.
     """
-    import mdd_core
+    from mdd_core.resources import skeleton_template
 
-    return Path(mdd_core.__file__).resolve().parent.parent / "assets" / "skeleton" / "t2m_target_skeleton.json"
+    return skeleton_template("t2m")
 
 
 def template_rest_joints() -> np.ndarray:

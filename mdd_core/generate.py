@@ -29,8 +29,9 @@ import numpy as np
 
 from mdd_core.config import atomic_path, atomic_write_text
 from mdd_core.errors import CheckpointError
+from mdd_core.resources import DEFAULT_MODEL_DIR, missing_default_model
 
-DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "assets" / "default_model"
+DEFAULT_MODEL = DEFAULT_MODEL_DIR  # alias of mdd_core.resources.DEFAULT_MODEL_DIR
 FORMATS = ("npy", "bvh", "gif", "mp4", "png")
 DEFAULT_FORMATS = "npy,bvh,gif"
 
@@ -172,10 +173,7 @@ def _load_pipeline(args: argparse.Namespace):
     index = model / "model_index.json"
     if not index.is_file():
         if model.resolve() == Path(DEFAULT_MODEL).resolve():
-            raise CheckpointError(
-                f"{index}: the embedded default model has not been trained yet, so there is nothing to "
-                "generate with (train one with mdd train, or pass --model FOLDER)"
-            )
+            raise CheckpointError(missing_default_model(model))
         raise CheckpointError(f"{index}: not a pipeline folder (model_index.json missing)")
     from mdd_core.pipeline import MDDPipeline
 

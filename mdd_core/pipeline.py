@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from mdd_core import __version__
+from mdd_core import __version__, resources
 from mdd_core.config import atomic_write_text
 from mdd_core.diffusion.denoiser import Denoiser
 from mdd_core.diffusion.sampling import GUIDANCE_RULES, sample_tokens
@@ -170,7 +170,7 @@ def check_prompts(prompt: Any, name: str = "prompt") -> list[str]:
 
 
 
-DEFAULT_MODEL_DIR = Path(__file__).resolve().parent.parent / "assets" / "default_model"
+DEFAULT_MODEL_DIR = resources.DEFAULT_MODEL_DIR  # the one name is mdd_core.resources.DEFAULT_MODEL_DIR
 
 
 # ---------------------------------------------------------------------------
@@ -369,8 +369,10 @@ class MDDPipeline:
     @classmethod
     def from_pretrained(cls, folder: str | os.PathLike | None = None, device: str | torch.device = "cpu", *,
                         text_backbone: str | None = None) -> MDDPipeline:
-        """Load a pipeline folder (default: the embedded model in ``assets/default_model``).
+        """Load a pipeline folder (default: the embedded model, ``mdd_core.resources.DEFAULT_MODEL_DIR``).
         ``text_backbone`` replaces the backbone reference (e.g. the folder of CLIP's text tower here)."""
+        if folder is None and not (DEFAULT_MODEL_DIR / INDEX_NAME).is_file():
+            raise CheckpointError(resources.missing_default_model(DEFAULT_MODEL_DIR))
         folder = Path(folder) if folder is not None else DEFAULT_MODEL_DIR
         index_path = folder / INDEX_NAME
         if not folder.is_dir():

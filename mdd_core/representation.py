@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mdd_core import kinematics, rotation
+from mdd_core.resources import skeleton_template
 from mdd_core.skeleton import KIT, T2M, T2M_LEFT_JOINTS, T2M_RIGHT_JOINTS, SkeletonDef, get_skeleton
 
 if TYPE_CHECKING:
@@ -54,8 +55,8 @@ __all__ = [
     "EVALUATOR_FEAT_BIAS",
 ]  # fmt: skip
 
-SKELETON_ASSETS = Path(__file__).resolve().parent.parent / "assets" / "skeleton"
-DEFAULT_TARGET_SKELETON = {"t2m": SKELETON_ASSETS / "t2m_target_skeleton.json"}
+DEFAULT_TARGET_SKELETON = {"t2m": skeleton_template("t2m")}  # found through the package (mdd_core.resources)
+SKELETON_ASSETS = DEFAULT_TARGET_SKELETON["t2m"].parent
 
 EVALUATOR_FEAT_BIAS = 5.0  # T2M:options/train_options.py default (REFERENCE §1.6)
 
@@ -82,7 +83,8 @@ def _check_joints(joints: Any, skeleton: SkeletonDef, name: str, min_frames: int
 @lru_cache(maxsize=4)
 def _load_template(path: Path) -> np.ndarray:
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: the default target skeleton template is missing (see assets/skeleton/)")
+        raise FileNotFoundError(f"{path}: the target skeleton template is missing from this installation "
+                                "(the package carries it as mdd_core/assets/skeleton/; reinstall mdd-motion)")
     data = json.loads(path.read_text(encoding="utf-8"))
     joints = np.asarray(data["rest_joints"], dtype=np.float64)
     joints.setflags(write=False)

@@ -83,8 +83,9 @@ def test_missing_or_invalid_model_folder(tmp_path, capsys, monkeypatch):
     (tmp_path / "bad" / "model_index.json").write_text("{ not json")
     assert cli.main(["generate", "walk", "--model", str(tmp_path / "bad")]) == 2
     assert "model_index.json: not valid JSON" in capsys.readouterr().err
-    # the embedded default model (assets/default_model) missing: said plainly, nothing generated
+    # the embedded default model missing from the installation: said plainly (where it looked), nothing generated
     monkeypatch.setattr(generate, "DEFAULT_MODEL", tmp_path / "default_model")
     assert cli.main(["generate", "walk", "--out", str(tmp_path / "o")]) == 2
-    assert "the embedded default model has not been trained yet" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "the default model is not in this installation" in err and str(tmp_path / "default_model") in err
     assert not (tmp_path / "o").exists()

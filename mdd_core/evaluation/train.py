@@ -55,6 +55,7 @@ from mdd_core.evaluation.metrics import mm_dist, r_precision
 from mdd_core.evaluation.pos import get_tagger
 from mdd_core.evaluation.words import WordVectorizer
 from mdd_core.evaluation.wordvec_build import DEFAULT_BACKBONE, build_word_vectors, describe_source, vocabulary_words
+from mdd_core.resources import preset_names, preset_path
 from mdd_core.training import ddp
 from mdd_core.training.checkpoint import atomic_folder, read_json
 from mdd_core.training.loop import FitResult, LoopConfig, fit
@@ -451,7 +452,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backbone", default=d.backbone, help="local model (package or folder) for built vectors")
     p.add_argument("--tagger", default=d.tagger, help="POS tagger for captions without tokens: lexicon, spacy, "
                    "spacy:<model> (recorded with the evaluator)")
-    p.add_argument("--config", default="", help="an EvaluatorConfig config.json (sizes); default: released sizes")
+    p.add_argument("--config", default="", help="a preset shipped with the package (small) or an EvaluatorConfig "
+                                                "config.json (sizes); default: released sizes")
     p.add_argument("--epochs-movement", type=float, default=d.epochs_movement,
                    help="movement pre-training epochs over all train windows (fractions allowed)")
     p.add_argument("--epochs-match", type=float, default=d.epochs_match, help="text-motion matching epochs")
@@ -476,10 +478,15 @@ def _resolved(path: str) -> str:
     return str(Path(path).resolve()) if path else ""
 
 
+def _config_file(value: str) -> str:
+    """``--config``: the name of a preset shipped with the package (mdd_core/evaluation/presets) or a file."""
+    return str(preset_path(value)) if value in preset_names() else _resolved(value)
+
+
 def options_from_args(args: argparse.Namespace) -> TrainEvalOptions:
     return TrainEvalOptions(
         dataset=_resolved(args.dataset), word_vectors=_resolved(args.word_vectors), backbone=args.backbone,
-        tagger=args.tagger, evaluator_config=_resolved(args.config), epochs_movement=args.epochs_movement,
+        tagger=args.tagger, evaluator_config=_config_file(args.config), epochs_movement=args.epochs_movement,
         epochs_match=args.epochs_match, batch_size=args.batch_size, batch_size_movement=args.batch_size_movement,
         window=args.window, lr=args.lr, margin=args.margin, grad_clip=args.grad_clip, feat_bias=args.feat_bias,
         feat_bias_applications=args.feat_bias_applications, seed=args.seed, select=args.select)
