@@ -201,13 +201,13 @@ def resolve_worker_python(configured: str = "") -> tuple[str, dict[str, str]]:
         path = os.path.abspath(os.path.expanduser(configured))
         if not os.path.isfile(path):
             raise ModelUnavailableError(f"Worker Python {configured!r}: no such file; set it in the add-on's "
-                                        "preferences to the project's .venv/bin/python")  # fmt: skip
+                                        "preferences to a Python with mdd-motion installed")  # fmt: skip
         return path, {}
     dirs = _core_here()
     if dirs is None:
         raise ModelUnavailableError(
             "No Python here can run the model: Blender's Python lacks torch or mdd_core. Set 'Worker Python' in "
-            "the add-on's preferences to the project's .venv/bin/python (see blender_addon/README.md)"
+            "the add-on's preferences to a Python with mdd-motion installed (see blender_addon/README.md)"
         )
     extra = os.pathsep.join(dirs + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
     return sys.executable, {"PYTHONPATH": extra}

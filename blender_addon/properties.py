@@ -14,6 +14,7 @@ from bpy.props import (
 )
 
 from .keying import FPS
+from .python_check import cached_status
 
 __all__ = ["MDD_PG_bone_pair", "MDD_PG_segment", "MDD_PG_settings", "MDD_AddonPreferences", "classes",
            "length_frames", "segment_frames", "timeline_segments", "addon_name", "bone_mapping"]  # fmt: skip
@@ -124,7 +125,8 @@ class MDD_AddonPreferences(bpy.types.AddonPreferences):
     )  # fmt: skip
     worker_python: StringProperty(
         name="Worker Python", subtype="FILE_PATH", default="",
-        description="Python interpreter with mdd_core and torch, used when Blender's own Python cannot run the model",
+        description="A Python with mdd-motion installed (pip install mdd-motion: mdd_core, torch, the default model), "
+                    "or the project's .venv/bin/python; used when Blender's own Python cannot run the model",
     )  # fmt: skip
 
     def draw(self, _context: bpy.types.Context) -> None:
@@ -132,6 +134,9 @@ class MDD_AddonPreferences(bpy.types.AddonPreferences):
         col.prop(self, "model_dir")
         col.prop(self, "device")
         col.prop(self, "worker_python")
+        status = cached_status(bpy.path.abspath(self.worker_python) if self.worker_python else "",
+                               bpy.path.abspath(self.model_dir) if self.model_dir else "")
+        col.label(text=status.line, icon="CHECKMARK" if status.ready else "ERROR")
 
 
 def length_frames(settings: MDD_PG_settings) -> int:

@@ -45,7 +45,7 @@ class WorkerClient:
     def __init__(self, python: str, *, env: Mapping[str, str] | None = None, cwd: str | None = None,
                  threads: int | None = None) -> None:  # fmt: skip
         if not python or not Path(python).is_file():
-            raise WorkerError(f"Worker Python {python!r}: no such file (set it to the project's .venv/bin/python)")
+            raise WorkerError(f"Worker Python {python!r}: no such file (set it to a Python with mdd-motion installed)")
         self.python = python
         cmd = [python, "-m", "mdd_core.worker"] + (["--threads", str(threads)] if threads else [])
         try:
@@ -89,8 +89,8 @@ class WorkerClient:
             code = None
         last = next((line for line in reversed(self.stderr_tail) if line.strip()), "")
         status = f"exited with code {code}" if code is not None else "stopped answering"
-        hint = "" if self.ready is not None else " (the Worker Python needs mdd_core and torch: the project's " \
-                                                  ".venv/bin/python has both)"
+        hint = "" if self.ready is not None else " (the Worker Python needs mdd_core and torch: pip install " \
+                                                  "mdd-motion into it)"
         return f"the worker ({self.python} -m mdd_core.worker) {status}" + (f": {last}" if last else "") + hint
 
     def send(self, message: dict[str, Any]) -> None:
