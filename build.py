@@ -6,6 +6,9 @@
     python3 build.py demo [ARGS]      generate an animation from a prompt with the embedded default model
     python3 build.py lint             ruff only
     python3 build.py addon            zip the Blender add-on into dist/
+    python3 build.py wheel [--check]  build dist/mdd_motion-*.whl (code, skeleton template, presets, default model);
+                                      --check installs it into a fresh venv outside the checkout and runs
+                                      mdd generate, features, the README's Python example and the worker there
     python3 build.py corpus [ARGS]    rebuild the CMU corpus from ../shared/data (see README)
 
 Every command makes the environment first; that step is idempotent and takes well under a
@@ -216,12 +219,72 @@ def cmd_addon(args: list[str]) -> int:
     return 0
 
 
+def build_wheel(python: Path, out_dir: Path) -> Path:
+    """``pip wheel`` of the project with the build environment's setuptools; returns the wheel's path."""
+    import tempfile
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(ROOT / "build", ignore_errors=True)  # setuptools reuses build/lib: no stale file may ship
+    with tempfile.TemporaryDirectory(prefix=".wheel-build-", dir=out_dir) as tmp:
+        run([str(python), "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", tmp, str(ROOT)])
+        [built] = Path(tmp).glob("mdd_motion-*.whl")
+        target = out_dir / built.name
+        os.replace(built, target)
+    shutil.rmtree(ROOT / "build", ignore_errors=True)
+    return target
+
+
+def check_wheel(wheel: Path, python: Path) -> None:
+    """Install ``wheel`` into a fresh venv in the system's temporary folder and run tests/wheel/check_installed.py
+    there, in isolated mode from a folder outside the checkout; raises SystemExit on failure."""
+    import tempfile
+    import time
+
+    with tempfile.TemporaryDirectory(prefix="mdd-wheel-check-") as tmp:
+        venv, work = Path(tmp) / "venv", Path(tmp) / "work"
+        work.mkdir()
+        start = time.perf_counter()
+        run([str(python), "-m", "venv", "--without-pip", str(venv)])
+        # The build environment's pip installs into the new venv (no ensurepip); --no-compile: byte-compiling
+        # torch and transformers would triple the install time. torch pinned: its CPU wheel is local.
+        run([str(python), "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "-q",
+             "--disable-pip-version-check", "--no-compile", str(wheel), TORCH_SPEC])
+        log(f"fresh venv with the wheel installed in {time.perf_counter() - start:.0f} s")
+        script = work / "check_installed.py"
+        shutil.copy2(ROOT / "tests" / "wheel" / "check_installed.py", script)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON") and k != "VIRTUAL_ENV"}
+        env.update(HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1", TQDM_DISABLE="1")
+        code = subprocess.run([str(venv / "bin" / "python"), "-I", str(script), str(ROOT / "README.md"), str(work)],
+                              cwd=work, env=env).returncode
+        if code != 0:
+            raise SystemExit(f"[build] {wheel.name}: the installed package failed a check (see above)")
+        log(f"{wheel.name} works installed outside the checkout ({time.perf_counter() - start:.0f} s in all)")
+
+
+def cmd_wheel(args: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="build.py wheel", description="build the wheel (and check it installed)")
+    parser.add_argument("--out", type=Path, default=ROOT / "dist", help="output folder (default: dist/)")
+    parser.add_argument("--check", action="store_true", help="install it into a fresh venv and run it there")
+    parser.add_argument("--python", type=Path, default=None,
+                        help="the build environment's Python (default: .venv/bin/python, made when missing)")
+    opts = parser.parse_args(args)
+    python = opts.python if opts.python is not None else ensure_venv()
+    wheel = build_wheel(python, opts.out.resolve())
+    log(f"wrote {wheel} ({wheel.stat().st_size / 2**20:.1f} MiB)")
+    if opts.check:
+        check_wheel(wheel, python)
+    return 0
+
+
 COMMANDS = {
     "setup": cmd_setup,
     "test": cmd_test,
     "demo": cmd_demo,
     "lint": cmd_lint,
     "addon": cmd_addon,
+    "wheel": cmd_wheel,
     "corpus": cmd_corpus,
 }
 
