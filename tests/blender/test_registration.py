@@ -52,3 +52,31 @@ def test_enable_as_legacy_addon_with_preferences(bpy_scene):
     finally:
         addon_utils.disable("blender_addon", default_set=True)
     assert _registered() == set() and "blender_addon" not in bpy.context.preferences.addons
+
+
+class _Recorder:
+    """A layout that records labels (the preferences' draw)."""
+
+    def __init__(self) -> None:
+        self.labels: list[tuple[str, str]] = []
+
+    def label(self, text: str = "", icon: str = "NONE") -> None:
+        self.labels.append((text, icon))
+
+    def __getattr__(self, _name):  # column(), prop(): the same recorder / nothing
+        return lambda *a, **k: self
+
+
+def test_preferences_say_in_one_line_whether_the_worker_python_can_run_the_model(monkeypatch, tmp_path):
+    from blender_addon import python_check
+    from blender_addon.properties import MDD_AddonPreferences
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parents[2]))  # this checkout's mdd_core
+    monkeypatch.setattr(python_check, "_CACHE", {})
+    for python, line, icon in ((str(tmp_path / "no_python"), ": no such file", "ERROR"),
+                               (sys.executable, "Ready: Worker Python", "CHECKMARK")):
+        prefs = type("Prefs", (), {"layout": _Recorder(), "worker_python": python, "model_dir": ""})()
+        MDD_AddonPreferences.draw(prefs, bpy.context)
+        [(text, shown_icon)] = prefs.layout.labels
+        assert line in text and shown_icon == icon and "\n" not in text, text

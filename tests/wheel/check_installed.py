@@ -91,16 +91,21 @@ def run_all(readme: Path, work: Path) -> None:
     def _():
         proc = subprocess.Popen([sys.executable, "-m", "mdd_core.worker", "--threads", "1"], cwd=work,
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        request = {"id": "w1", "cmd": "generate", "model": None, "prompt": "a person jumps", "length": 40,
-                   "samples": 1, "scale": None, "steps": 3, "seed": 1, "device": "cpu"}
+        events = [json.loads(proc.stdout.readline() or "{}")]
+        assert events[0].get("event") == "ready", events
+        request = {"id": "w1", "cmd": "generate", "model": None, "device": "cpu"}
+        sampling = {"samples": 1, "scale": None, "steps": 3, "seed": 1}
+        if events[0].get("protocol", 0) >= 3:  # protocol 3: a GenerationRequest of segments [prompt, frames]
+            request["request"] = {"segments": [["a person jumps", 40]], **sampling}
+        else:
+            request.update(prompt="a person jumps", length=40, **sampling)
         proc.stdin.write(json.dumps(request) + "\n")
         proc.stdin.flush()
-        events = []
         for line in proc.stdout:
             events.append(json.loads(line))
             if events[-1].get("event") in ("result", "error"):
                 break
-        assert events and events[0]["event"] == "ready" and events[-1]["event"] == "result", events
+        assert events[-1]["event"] == "result", events
         with np.load(events[-1]["path"]) as result:  # read before shutdown: the worker then removes its folder
             joints = result["joints"]
         proc.stdin.write(json.dumps({"cmd": "shutdown"}) + "\n")
