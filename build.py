@@ -64,7 +64,7 @@ def run(cmd: list[str], **kwargs) -> None:
 
 def _install_fingerprint() -> str:
     digest = hashlib.sha256()
-    for name in ("pyproject.toml", "build.py"):
+    for name in ("pyproject.toml", "setup.py", "build.py"):
         digest.update((ROOT / name).read_bytes())
     digest.update(sys.version.encode())
     return digest.hexdigest()
