@@ -7,6 +7,9 @@
     python3 build.py lint             ruff only
     python3 build.py addon            zip the Blender add-on into dist/
     python3 build.py corpus [ARGS]    rebuild the CMU + HDM05 + ACCAD corpus from ../shared/data (see README)
+    python3 build.py wheel [--check]  build dist/mdd_motion-*.whl (code, skeleton template, presets, default model);
+                                      --check installs it into a fresh venv outside the checkout and runs
+                                      mdd generate, features, the README's Python example and the worker there
 
 Every command makes the environment first; that step is idempotent and takes well under a
 second when nothing changed (a stamp file records what was installed). Only the standard
@@ -31,7 +34,7 @@ STAMP = VENV / ".mdd-install-stamp"
 # torch is installed on its own, pinned, before anything else: its CPU wheel lies on the
 # project's machines, and any other spec lets pip's resolver fetch a multi-GB CUDA build.
 TORCH_SPEC = "torch==2.13.0"
-EXTRAS = "test,blender"
+EXTRAS = "dev"  # pyproject.toml: test + blender + the wheel build
 
 # Shared libraries that `import bpy` (and Workbench rendering) need, with the Debian
 # packages that provide them (BLENDER.md §1).
@@ -61,7 +64,7 @@ def run(cmd: list[str], **kwargs) -> None:
 
 def _install_fingerprint() -> str:
     digest = hashlib.sha256()
-    for name in ("pyproject.toml", "build.py"):
+    for name in ("pyproject.toml", "setup.py", "build.py"):
         digest.update((ROOT / name).read_bytes())
     digest.update(sys.version.encode())
     return digest.hexdigest()
@@ -109,7 +112,7 @@ def ensure_venv() -> Path:
         log(f"creating {VENV}")
         run([sys.executable, "-m", "venv", str(VENV)])
     pip = [str(VENV_PYTHON), "-m", "pip", "install", "--disable-pip-version-check", "-q"]
-    run([*pip, "--upgrade", "pip>=24", "setuptools>=68", "wheel"])
+    run([*pip, "--upgrade", "pip>=24", "setuptools>=77", "wheel"])
     run([*pip, TORCH_SPEC])
     # --no-build-isolation: the build backend comes from the venv, so no extra download.
     run([*pip, "--no-build-isolation", "-e", f".[{EXTRAS}]", TORCH_SPEC])
@@ -200,7 +203,7 @@ def cmd_addon(args: list[str]) -> int:
         shutil.copytree(source, stage, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         (stage / "vendor" / "mdd_core").mkdir(parents=True)
         # numpy only: the skeleton and the one request type with its checks; the model itself never runs in Blender
-        for name in ("__init__.py", "skeleton.py", "errors.py", "validation.py", "request.py"):
+        for name in ("__init__.py", "skeleton.py", "errors.py", "validation.py", "request.py", "resources.py"):
             shutil.copy2(ROOT / "mdd_core" / name, stage / "vendor" / "mdd_core" / name)
         shutil.copytree(ROOT / "assets" / "skeleton", stage / "vendor" / "assets" / "skeleton")
         built = Path(tmp) / target.name
@@ -209,11 +212,70 @@ def cmd_addon(args: list[str]) -> int:
         with zipfile.ZipFile(built) as zf:  # the layout both install paths rely on
             names = set(zf.namelist())
             init = zf.read("__init__.py").decode("utf-8") if "__init__.py" in names else ""
-        needed = {"blender_manifest.toml", "__init__.py", "vendor/mdd_core/skeleton.py"}
+        needed = {"blender_manifest.toml", "__init__.py", "vendor/mdd_core/skeleton.py", "vendor/mdd_core/resources.py"}
         if not needed <= names or "bl_info = {" not in init or any("__pycache__" in n for n in names):
             raise SystemExit(f"[build] {built.name}: unexpected layout (missing {sorted(needed - names)} or bl_info)")
         os.replace(built, target)
     log(f"wrote {target}")
+    return 0
+
+
+def build_wheel(python: Path, out_dir: Path) -> Path:
+    """``pip wheel`` of the project with the build environment's setuptools; returns the wheel's path."""
+    import tempfile
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(ROOT / "build", ignore_errors=True)  # setuptools reuses build/lib: no stale file may ship
+    with tempfile.TemporaryDirectory(prefix=".wheel-build-", dir=out_dir) as tmp:
+        run([str(python), "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", tmp, str(ROOT)])
+        [built] = Path(tmp).glob("mdd_motion-*.whl")
+        target = out_dir / built.name
+        os.replace(built, target)
+    shutil.rmtree(ROOT / "build", ignore_errors=True)
+    return target
+
+
+def check_wheel(wheel: Path, python: Path) -> None:
+    """Install ``wheel`` into a fresh venv in the system's temporary folder and run tests/wheel/check_installed.py
+    there, in isolated mode from a folder outside the checkout; raises SystemExit on failure."""
+    import tempfile
+    import time
+
+    with tempfile.TemporaryDirectory(prefix="mdd-wheel-check-") as tmp:
+        venv, work = Path(tmp) / "venv", Path(tmp) / "work"
+        work.mkdir()
+        start = time.perf_counter()
+        run([str(python), "-m", "venv", "--without-pip", str(venv)])
+        # The build environment's pip installs into the new venv (no ensurepip); --no-compile: byte-compiling
+        # torch and transformers would triple the install time. torch pinned: its CPU wheel is local.
+        run([str(python), "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "-q",
+             "--disable-pip-version-check", "--no-compile", str(wheel), TORCH_SPEC])
+        log(f"fresh venv with the wheel installed in {time.perf_counter() - start:.0f} s")
+        script = work / "check_installed.py"
+        shutil.copy2(ROOT / "tests" / "wheel" / "check_installed.py", script)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON") and k != "VIRTUAL_ENV"}
+        env.update(HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1", TQDM_DISABLE="1")
+        code = subprocess.run([str(venv / "bin" / "python"), "-I", str(script), str(ROOT / "README.md"), str(work)],
+                              cwd=work, env=env).returncode
+        if code != 0:
+            raise SystemExit(f"[build] {wheel.name}: the installed package failed a check (see above)")
+        log(f"{wheel.name} works installed outside the checkout ({time.perf_counter() - start:.0f} s in all)")
+
+
+def cmd_wheel(args: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="build.py wheel", description="build the wheel (and check it installed)")
+    parser.add_argument("--out", type=Path, default=ROOT / "dist", help="output folder (default: dist/)")
+    parser.add_argument("--check", action="store_true", help="install it into a fresh venv and run it there")
+    parser.add_argument("--python", type=Path, default=None,
+                        help="the build environment's Python (default: .venv/bin/python, made when missing)")
+    opts = parser.parse_args(args)
+    python = opts.python if opts.python is not None else ensure_venv()
+    wheel = build_wheel(python, opts.out.resolve())
+    log(f"wrote {wheel} ({wheel.stat().st_size / 2**20:.1f} MiB)")
+    if opts.check:
+        check_wheel(wheel, python)
     return 0
 
 
@@ -223,6 +285,7 @@ COMMANDS = {
     "demo": cmd_demo,
     "lint": cmd_lint,
     "addon": cmd_addon,
+    "wheel": cmd_wheel,
     "corpus": cmd_corpus,
 }
 

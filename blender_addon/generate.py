@@ -101,13 +101,13 @@ def resolve_worker_python(configured: str = "") -> tuple[str, dict[str, str]]:
         path = os.path.abspath(os.path.expanduser(configured))
         if not os.path.isfile(path):
             raise ModelUnavailableError(f"Worker Python {configured!r}: no such file; set it in the add-on's "
-                                        "preferences to the project's .venv/bin/python")  # fmt: skip
+                                        "preferences to a Python with mdd-motion installed")  # fmt: skip
         return path, {}
     dirs = _core_here()
     if dirs is None:
         raise ModelUnavailableError(
             "No Python here can run the model: Blender's Python lacks torch or mdd_core. Set 'Worker Python' in "
-            "the add-on's preferences to the project's .venv/bin/python (see blender_addon/README.md)"
+            "the add-on's preferences to a Python with mdd-motion installed (see blender_addon/README.md)"
         )
     extra = os.pathsep.join(dirs + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
     return sys.executable, {"PYTHONPATH": extra}
@@ -122,9 +122,9 @@ def start_job(request: GenerationRequest, model_dir: str, device: str, python: s
 
 def _in_process_fn(model_dir: str, device: str) -> GenerateFn:
     """``run_request`` on the process-wide cached pipeline; the model folder and device are checked now."""
-    from mdd_core.assets import DEFAULT_MODEL_DIR
     from mdd_core.errors import CheckpointError
     from mdd_core.pipeline import INDEX_NAME, cached_pipeline, torch_device
+    from mdd_core.resources import DEFAULT_MODEL_DIR
     from mdd_core.timeline import run_request
 
     folder = Path(model_dir) if model_dir else DEFAULT_MODEL_DIR

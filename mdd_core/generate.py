@@ -33,10 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mdd_core.assets import DEFAULT_MODEL_DIR
 from mdd_core.errors import CheckpointError
 from mdd_core.io import atomic_path, atomic_write_text
 from mdd_core.request import DEFAULT_OVERLAP_TOKENS, GenerationRequest, ModelLimits, parse_segment, read_segments
+from mdd_core.resources import DEFAULT_MODEL_DIR, missing_default_model
 
 FORMATS = ("npy", "bvh", "gif", "mp4", "png")
 DEFAULT_FORMATS = "npy,bvh,gif"
@@ -87,8 +87,7 @@ def _model_limits(model: Path) -> ModelLimits:
     """The model's limits from its JSON files (no torch): the request is checked before anything loads."""
     if not (model / "model_index.json").is_file():
         if model.resolve() == DEFAULT_MODEL_DIR.resolve():
-            raise CheckpointError(f"{model / 'model_index.json'}: the embedded default model is missing from this "
-                                  "installation; pass --model FOLDER (a pipeline folder, e.g. from mdd train)")
+            raise CheckpointError(missing_default_model(model))
         raise CheckpointError(f"{model / 'model_index.json'}: not a pipeline folder (model_index.json missing)")
     try:
         return ModelLimits.from_model_folder(model)

@@ -35,8 +35,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from mdd_core import __version__
-from mdd_core.assets import DEFAULT_MODEL_DIR
+from mdd_core import __version__, resources
 from mdd_core.diffusion.denoiser import Denoiser
 from mdd_core.diffusion.sampling import sample_tokens
 from mdd_core.diffusion.schedule import MaskReplaceSchedule
@@ -45,6 +44,7 @@ from mdd_core.io import atomic_folder, atomic_write_text, load_module_state, rea
 from mdd_core.pretrained import CONFIG_NAME, WEIGHTS_NAME
 from mdd_core.representation import features_to_joints
 from mdd_core.request import ModelLimits
+from mdd_core.resources import DEFAULT_MODEL_DIR
 from mdd_core.skeleton import get_skeleton
 from mdd_core.text.hsa import HSAConfig, HSATextEncoder
 from mdd_core.validation import (
@@ -301,8 +301,10 @@ class MDDPipeline:
     @classmethod
     def from_pretrained(cls, folder: str | os.PathLike | None = None, device: str | torch.device = "cpu", *,
                         text_backbone: str | None = None) -> MDDPipeline:
-        """Load a pipeline folder (default: the embedded model in ``assets/default_model``).
+        """Load a pipeline folder (default: the embedded model, ``mdd_core.resources.DEFAULT_MODEL_DIR``).
         ``text_backbone`` replaces the backbone reference (e.g. the folder of CLIP's text tower here)."""
+        if folder is None and not (DEFAULT_MODEL_DIR / INDEX_NAME).is_file():
+            raise CheckpointError(resources.missing_default_model(DEFAULT_MODEL_DIR))
         folder = Path(folder) if folder is not None else DEFAULT_MODEL_DIR
         index_path = folder / INDEX_NAME
         if not folder.is_dir():

@@ -26,9 +26,9 @@ def _counts():
 
 
 def test_generate_operator_without_a_model_says_so_and_changes_nothing(registered, monkeypatch, tmp_path):
-    import mdd_core.assets
+    import mdd_core.resources
 
-    monkeypatch.setattr(mdd_core.assets, "DEFAULT_MODEL_DIR", tmp_path / "no_default_model")
+    monkeypatch.setattr(mdd_core.resources, "DEFAULT_MODEL_DIR", tmp_path / "no_default_model")
     before = _counts()
     with pytest.raises(RuntimeError, match="the default model is not installed"):
         bpy.ops.mdd.generate()
