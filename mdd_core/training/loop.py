@@ -15,6 +15,7 @@ import copy
 import dataclasses
 import random
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -164,12 +165,15 @@ def fit(
     validate: ValidateFn | None = None,
     resume: bool = False,
     stop_after: int | None = None,
+    resume_intact: bool = False,
 ) -> FitResult:
     """Train ``model`` for ``config.total_steps`` optimiser steps (or until ``stop_after``).
 
     Checkpoints go to ``out_dir/checkpoints/step_N`` (config.json, model.safetensors, state.*), the
     log to ``out_dir/metrics.jsonl``. With ``resume`` the latest checkpoint there is loaded and the
     run continues bit for bit as if it had never stopped; with no checkpoint yet it starts fresh.
+    A corrupt latest checkpoint is refused naming the newest intact one; ``resume_intact`` resumes from
+    that. Without ``resume`` a folder holding checkpoints is refused; an unwritable one before step 1.
     ``model`` is the raw module (its ``config`` attribute, a ConfigBase, goes to config.json).
     """
     info = info or DistInfo()
@@ -184,9 +188,15 @@ def fit(
     ema = EMAWeights(model, config.ema_decay) if config.ema_decay > 0 else None
     log = MetricsLog(out_dir, enabled=info.is_main)
     step = 0
-    folder = ckpt.latest_checkpoint(root)
-    if folder is not None and not resume:
+    if not resume and ckpt.has_earlier_run(root):
         raise CheckpointError(f"{root}: holds checkpoints of an earlier run; resume it or choose another folder")
+    if info.is_main:  # the first save must not be where a read-only folder is found
+        ckpt.check_writable(out_dir)
+        ckpt.check_writable(root)
+    folder = None
+    if resume:
+        warn = (lambda m: print(f"warning: {m}", file=sys.stderr)) if info.is_main else None
+        folder = ckpt.resume_checkpoint(root, fall_back=resume_intact, quarantine=info.is_main, warn=warn)
     if folder is not None:
         step = _load(folder, model, optimizer, ema, config, info)
     log.truncate_after(step)  # a fresh start (step 0) also drops rows of a run killed before its first checkpoint

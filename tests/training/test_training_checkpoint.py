@@ -77,6 +77,10 @@ def test_foreign_or_broken_checkpoints_are_refused(tmp_path):
     (folder / "state.json").write_text("{not json")
     with pytest.raises(CheckpointError, match="state.json"):
         read_checkpoint(folder)
-    (tmp_path / "latest").write_text("step_00000099\n")
+    (tmp_path / "latest").write_text("step_00000099\n")  # a stale pointer: the step folder is recovered
+    assert latest_checkpoint(tmp_path) == folder
+    import shutil
+
+    shutil.rmtree(folder)
     with pytest.raises(CheckpointError, match="does not exist"):
         latest_checkpoint(tmp_path)
