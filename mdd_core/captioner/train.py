@@ -124,7 +124,7 @@ def build_model(opts: CaptionTrainOptions, train: CaptionPairs | None, out: Path
 
 
 def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool = False, device: str | None = None,
-                    progress: bool = True, stop_after: int | None = None) -> dict:
+                    progress: bool = True, stop_after: int | None = None, resume_intact: bool = False) -> dict:
     """Train, then write ``OUT/captioner`` and ``OUT/training.json``; returns the summary."""
     out = Path(out)
     info = ddp.setup(device)
@@ -176,7 +176,8 @@ def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool 
                           grad_clip=opts.grad_clip, log_every=min(50, opts.steps), val_every=opts.val_every,
                           ckpt_every=min(1000, opts.steps), seed=opts.seed, progress=progress)
         result = fit(model, loss_fn, get_batch, loop, out, info=info,
-                     validate=validate if val_batches else None, resume=resume, stop_after=stop_after)
+                     validate=validate if val_batches else None, resume=resume, stop_after=stop_after,
+                     resume_intact=resume_intact)
         summary = {"step": result.step, "interrupted": result.interrupted, "metrics": result.metrics,
                    "train_pairs": len(train), "train_clips": len(train.clip_ids),
                    "val_pairs": len(val) if val is not None else 0,
@@ -249,6 +250,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="OUT/captioner: the last weights or those of the lowest validation loss")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--resume-intact", action="store_true",
+                   help="resume; when the latest checkpoint is corrupt, from the newest intact one")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
     p.add_argument("--no-progress", action="store_true")
 
@@ -269,7 +272,8 @@ def options_from_args(args: argparse.Namespace) -> CaptionTrainOptions:
 
 
 def run(args: argparse.Namespace) -> int:
-    summary = train_captioner(options_from_args(args), args.out, resume=args.resume, device=args.device,
+    summary = train_captioner(options_from_args(args), args.out, resume=args.resume or args.resume_intact,
+                              resume_intact=args.resume_intact, device=args.device,
                               progress=not args.no_progress)
     if summary["interrupted"]:
         print(f"caption-train: stopped at step {summary['step']}; continue with --resume")

@@ -124,6 +124,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--text-batch", type=int, default=64, help="captions per backbone batch when caching")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--resume-intact", action="store_true",
+                   help="resume; when the latest checkpoint is corrupt, from the newest intact one")
     p.add_argument("--stop-after", type=int, default=None, help="checkpoint and stop at this step (sessions)")
     p.add_argument("--device", default=None, help="cpu, cuda (default: cuda:LOCAL_RANK if available)")
     p.add_argument("--no-progress", action="store_true")
@@ -226,9 +228,11 @@ class Trainer:
         metrics["val_loss"] = float(sums[:, 0].sum() / sums[:, 2].sum())
         return metrics
 
-    def fit(self, out: Path, *, resume: bool = False, stop_after: int | None = None) -> FitResult:
+    def fit(self, out: Path, *, resume: bool = False, stop_after: int | None = None,
+            resume_intact: bool = False) -> FitResult:
         return fit(self.module, self.loss_fn, self.get_batch, self.loop, out, info=self.info,
-                   validate=self.validate if self.val_batches else None, resume=resume, stop_after=stop_after)
+                   validate=self.validate if self.val_batches else None, resume=resume, stop_after=stop_after,
+                   resume_intact=resume_intact)
 
     def pipeline(self, weights: dict[str, torch.Tensor] | None = None) -> MDDPipeline:
         """The pipeline of the current (or the given, e.g. EMA) weights."""
@@ -321,7 +325,8 @@ def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
                 print(f"train: note: dataset {s.info.name!r} ({s.info.licence}) does not allow commercial use; "
                       "the model's model_index.json records it")
     out = Path(args.out)
-    result = trainer.fit(out, resume=args.resume, stop_after=args.stop_after)
+    result = trainer.fit(out, resume=args.resume or args.resume_intact, stop_after=args.stop_after,
+                         resume_intact=args.resume_intact)
     if not info.is_main:
         return 0
     summary = ", ".join(f"{k} {v:.4g}" for k, v in sorted(result.metrics.items()))

@@ -294,18 +294,19 @@ def _check_out(opts: TrainEvalOptions, out: Path, resume: bool) -> None:
 
 
 def train_evaluator(opts: TrainEvalOptions, out: str | Path, *, resume: bool = False, device: str | None = None,
-                    progress: bool = True) -> dict:
+                    progress: bool = True, resume_intact: bool = False) -> dict:
     """Both stages and the export to ``OUT/evaluator``; returns the summary written to training.json."""
     info = ddp.setup(device)
     try:
         if info.world_size > 1:
             raise ValueError("train-eval runs in one process (the batch's negatives are not sharded)")
-        return _train(opts, Path(out), resume, info, progress)
+        return _train(opts, Path(out), resume, info, progress, resume_intact)
     finally:
         ddp.teardown()
 
 
-def _train(opts: TrainEvalOptions, out: Path, resume: bool, info: ddp.DistInfo, progress: bool) -> dict:
+def _train(opts: TrainEvalOptions, out: Path, resume: bool, info: ddp.DistInfo, progress: bool,
+           resume_intact: bool = False) -> dict:
     folder = HumanML3DFolder(opts.dataset)
     _check_out(opts, out, resume)
     tagger = get_tagger(opts.tagger)
@@ -320,14 +321,14 @@ def _train(opts: TrainEvalOptions, out: Path, resume: bool, info: ddp.DistInfo, 
     config = _evaluator_config(opts, folder, words.dim)
 
     auto = MovementAutoencoder(config)
-    movement = _train_movement(opts, folder, mean, std, auto, out / "movement", info, progress)
+    movement = _train_movement(opts, folder, mean, std, auto, out / "movement", info, progress, resume_intact)
     if movement.interrupted:
         return {"interrupted": True, "stage": "movement", "step": movement.step}
 
     evaluator = MotionTextEvaluator(config)
     evaluator.set_normalisation(mean, std)
     evaluator.movement_encoder.load_state_dict(auto.encoder.state_dict())
-    match = _train_matching(opts, splits, words, evaluator, out / "match", info, progress)
+    match = _train_matching(opts, splits, words, evaluator, out / "match", info, progress, resume_intact)
     if match.get("interrupted"):
         return match
 
@@ -347,7 +348,8 @@ def _train(opts: TrainEvalOptions, out: Path, resume: bool, info: ddp.DistInfo, 
 
 
 def _train_movement(opts: TrainEvalOptions, folder: HumanML3DFolder, mean: np.ndarray, std: np.ndarray,
-                    auto: MovementAutoencoder, out: Path, info: ddp.DistInfo, progress: bool) -> FitResult:
+                    auto: MovementAutoencoder, out: Path, info: ddp.DistInfo, progress: bool,
+                    resume_intact: bool = False) -> FitResult:
     windows = load_windows(folder, "train", mean, std, opts.window)
     if len(windows) == 0:
         raise DatasetError(f"{folder.root}: no train clip has {opts.window} frames")
@@ -374,11 +376,12 @@ def _train_movement(opts: TrainEvalOptions, folder: HumanML3DFolder, mean: np.nd
     if not len(val_idx):
         config.val_every = 0
     return fit(auto, loss_fn, lambda step: windows.batch(sampler.indices(step)).to(info.device), config, out,
-               info=info, validate=validate, resume=True)
+               info=info, validate=validate, resume=True, resume_intact=resume_intact)
 
 
 def _train_matching(opts: TrainEvalOptions, splits: dict[str, MatchingSet], words: WordVectorizer,
-                    evaluator: MotionTextEvaluator, out: Path, info: ddp.DistInfo, progress: bool) -> dict:
+                    evaluator: MotionTextEvaluator, out: Path, info: ddp.DistInfo, progress: bool,
+                    resume_intact: bool = False) -> dict:
     train, bs = splits["train"], opts.batch_size
     per_epoch = max(1, len(train) // bs)
     sampler = EpochSampler(len(train), bs, opts.seed)
@@ -429,7 +432,7 @@ def _train_matching(opts: TrainEvalOptions, splits: dict[str, MatchingSet], word
     if not val_batches:
         config.val_every = 0
     result = fit(model, loss_fn, get_batch, config, out, info=info, validate=validate if val_batches else None,
-                 resume=True)
+                 resume=True, resume_intact=resume_intact)
     if result.interrupted:  # SIGTERM/SIGINT: the loop saved a checkpoint; --resume continues
         return {"interrupted": True, "stage": "match", "step": result.step}
     if not val_batches:  # no validation split: the last weights are the result
@@ -468,6 +471,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--select", choices=("val_loss", "val_top3"), default=d.select,
                    help="which validation keeps the evaluator: lowest loss (reference) or highest top-3")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--resume-intact", action="store_true",
+                   help="resume; when the latest checkpoint is corrupt, from the newest intact one")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
     p.add_argument("--no-progress", action="store_true")
 
@@ -487,7 +492,8 @@ def options_from_args(args: argparse.Namespace) -> TrainEvalOptions:
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    summary = train_evaluator(options_from_args(args), out, resume=args.resume, device=args.device,
+    summary = train_evaluator(options_from_args(args), out, resume=args.resume or args.resume_intact,
+                              resume_intact=args.resume_intact, device=args.device,
                               progress=not args.no_progress)
     if summary.get("interrupted"):
         print(f"train-eval: stopped in the {summary['stage']} stage at step {summary['step']}; "

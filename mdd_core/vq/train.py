@@ -52,6 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-every", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out, if any")
+    p.add_argument("--resume-intact", action="store_true",
+                   help="resume; when the latest checkpoint is corrupt, from the newest intact one")
     p.add_argument("--stop-after", type=int, default=None, help="checkpoint and stop at this step (sessions)")
     p.add_argument("--device", default=None, help="cpu, cuda (default: cuda:LOCAL_RANK if available)")
     p.add_argument("--no-progress", action="store_true")
@@ -151,8 +153,9 @@ def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
         args.out,
         info=info,
         validate=validate,
-        resume=args.resume,
+        resume=args.resume or args.resume_intact,
         stop_after=args.stop_after,
+        resume_intact=args.resume_intact,
     )
     return _finish(result, model, Path(args.out), config, info)
 
