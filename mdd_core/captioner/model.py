@@ -160,7 +160,7 @@ def load_pretrained_tokenizer(reference: str):  # noqa: ANN201 - a HF tokenizer
 
     folder = resolve_backbone(reference)
     with _quiet_transformers():
-        tokenizer = transformers.AutoTokenizer.from_pretrained(folder, local_files_only=True)
+        tokenizer = transformers.AutoTokenizer.from_pretrained(folder, local_files_only=True, trust_remote_code=False)
     if tokenizer.cls_token is None or tokenizer.sep_token is None:
         raise ValueError(f"{folder}: the tokenizer has no [CLS]/[SEP] tokens to start and end captions")
     tokenizer.add_special_tokens({"bos_token": tokenizer.cls_token, "eos_token": tokenizer.sep_token})
@@ -179,7 +179,8 @@ def load_pretrained_decoder(reference: str, *, weights: bool = True):  # noqa: A
     folder = resolve_backbone(reference)
     with _quiet_transformers():
         if weights:
-            return transformers.BertLMHeadModel.from_pretrained(folder, is_decoder=True, local_files_only=True)
+            return transformers.BertLMHeadModel.from_pretrained(folder, is_decoder=True, local_files_only=True,
+                                                                use_safetensors=True)  # never a pickle
         config = transformers.AutoConfig.from_pretrained(folder, local_files_only=True, is_decoder=True)
         return transformers.BertLMHeadModel(config)
 
