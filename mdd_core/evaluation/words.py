@@ -21,6 +21,7 @@ import io
 import json
 import os
 import pickle
+import pickletools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -77,10 +78,23 @@ def restricted_pickle_load(path: str | os.PathLike):  # noqa: ANN201 - any built
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: file not found")
+    data = path.read_bytes()
     try:
-        return RestrictedUnpickler(io.BytesIO(path.read_bytes())).load()
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, IndexError, KeyError) as exc:
-        raise CheckpointError(f"{path}: refused or unreadable pickle ({exc})") from None
+        _check_opcodes(data)
+        return RestrictedUnpickler(io.BytesIO(data)).load()
+    except Exception as exc:  # noqa: BLE001 - a damaged file can raise anything (Attribute/Overflow/MemoryError...)
+        detail = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+        raise CheckpointError(f"{path}: refused or unreadable pickle ({detail})") from None
+
+
+def _check_opcodes(data: bytes) -> None:
+    """Walk the opcodes before unpickling (nothing is built): a memo index or frame length beyond the
+    file's own size is refused, since a few damaged bytes would make the unpickler allocate gigabytes
+    for its memo. Globals are left to :meth:`RestrictedUnpickler.find_class`, which names them."""
+    for op, arg, _pos in pickletools.genops(data):
+        if isinstance(arg, int) and op.name in ("PUT", "BINPUT", "LONG_BINPUT", "GET", "BINGET", "LONG_BINGET",
+                                                "FRAME") and not 0 <= arg <= len(data):
+            raise pickle.UnpicklingError(f"{op.name} argument {arg} exceeds the file's {len(data)} bytes")
 
 
 class WordVectorizer:
