@@ -269,6 +269,9 @@ class DatasetWriter:
             atomic_write_text(self.tmp / "dataset.json", self.info.to_json())
             for name, content in (extra_files or {}).items():
                 atomic_write_text(self.tmp / name, content)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(self.tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; a dataset follows the umask as files do
             if self.root.exists():
                 old = self.root.with_name(f".{self.root.name}.old")
                 if old.exists():
