@@ -64,6 +64,7 @@ class CaptionTrainOptions(ConfigBase):
     weight_decay: float = 0.05
     grad_clip: float = 1.0
     val_every: int = 250
+    ckpt_every: int = 1000  # decides only how much a crash loses, so a resume may change it
     select: str = "last"  # "val_loss": OUT/captioner is the weights of the lowest validation loss
     augment: bool = False  # random zoom/shift of each training clip's frames (data.augment_frames)
     itc_weight: float = 0.0  # tiny and minilm: weight of BLIP-2's contrastive loss on the Q-Former (0: off)
@@ -76,18 +77,18 @@ class CaptionTrainOptions(ConfigBase):
             raise ValueError("the paper preset needs --blip2 FOLDER (BLIP-2 ViT-G + OPT-2.7B weights)")
         if self.select not in ("last", "val_loss"):
             raise ValueError(f"select must be 'last' or 'val_loss', got {self.select!r}")
-        if self.steps < 1 or self.batch_size < 1:
-            raise ValueError("steps and batch_size must be >= 1")
+        if self.steps < 1 or self.batch_size < 1 or self.ckpt_every < 1:
+            raise ValueError("steps, batch_size and ckpt_every must be >= 1")
 
 
 def _check_out(opts: CaptionTrainOptions, out: Path, resume: bool) -> None:
     saved = out / "options.json"
     if resume and saved.is_file():
         old, new = CaptionTrainOptions.load(saved).to_dict(), opts.to_dict()
-        changed = sorted(k for k in new if k != "steps" and old.get(k) != new[k])
+        changed = sorted(k for k in new if k not in ("steps", "ckpt_every") and old.get(k) != new[k])
         if changed:
             raise ValueError(f"--resume: {out} was trained with other options ({', '.join(changed)}); "
-                             "only --steps may change")
+                             "only --steps and --ckpt-every may change")
     elif out.exists() and any(out.iterdir()):
         raise ValueError(f"--out {out}: not empty; pass --resume to continue that run, or choose another folder")
     out.mkdir(parents=True, exist_ok=True)
@@ -174,7 +175,7 @@ def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool 
         loop = LoopConfig(total_steps=opts.steps, lr=opts.lr, betas=(0.9, 0.999), weight_decay=opts.weight_decay,
                           schedule="cosine", warmup_steps=opts.warmup_steps, min_lr=opts.lr * 0.05,
                           grad_clip=opts.grad_clip, log_every=min(50, opts.steps), val_every=opts.val_every,
-                          ckpt_every=min(1000, opts.steps), seed=opts.seed, progress=progress)
+                          ckpt_every=min(opts.ckpt_every, opts.steps), seed=opts.seed, progress=progress)
         result = fit(model, loss_fn, get_batch, loop, out, info=info,
                      validate=validate if val_batches else None, resume=resume, stop_after=stop_after,
                      resume_intact=resume_intact)
@@ -243,6 +244,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--grad-clip", type=float, default=d.grad_clip)
     p.add_argument("--val-every", type=int, default=d.val_every)
+    p.add_argument("--ckpt-every", type=int, default=d.ckpt_every, help="steps between checkpoints")
     p.add_argument("--itc-weight", type=float, default=d.itc_weight,
                    help="weight of BLIP-2's image-text contrastive loss on the Q-Former queries (0: off)")
     p.add_argument("--augment", action="store_true", help="random zoom and shift of the training frames")
@@ -268,6 +270,7 @@ def options_from_args(args: argparse.Namespace) -> CaptionTrainOptions:
         itc_weight=args.itc_weight,
         lr=args.lr, warmup_steps=args.warmup_steps,
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, val_every=args.val_every, seed=args.seed,
+        ckpt_every=args.ckpt_every,
     )  # fmt: skip
 
 
