@@ -283,7 +283,7 @@ def read_checkpoint(folder: str | os.PathLike) -> tuple[dict[str, torch.Tensor],
 def resume_checkpoint(root: str | os.PathLike, *, fall_back: bool = False, quarantine: bool = True,
                       warn: Callable[[str], Any] | None = None) -> Path | None:
     """The checkpoint to resume from: the latest, checked. When it is corrupt, the newest intact
-    earlier one is named in the error, or with ``fall_back`` returned; with ``quarantine`` (the main
+    other one is named in the error, or with ``fall_back`` returned; with ``quarantine`` (the main
     process) the corrupt folders are then renamed ``step_N.corrupt`` and ``latest`` points at the intact
     one, so nothing resumes from them later. ``warn`` gets a one-line notice."""
     root = Path(root)
@@ -296,7 +296,7 @@ def resume_checkpoint(root: str | os.PathLike, *, fall_back: bool = False, quara
     except CheckpointError as exc:
         problem = str(exc)
     bad = [newest]
-    for folder in reversed([p for p in checkpoint_folders(root) if p.name < newest.name]):
+    for folder in reversed([p for p in checkpoint_folders(root) if p != newest]):  # complete, as all step folders
         try:
             check_checkpoint(folder)
         except CheckpointError:
