@@ -88,7 +88,7 @@ def test_input_errors(encoder):
         encoder(["walk", "   "])
     with pytest.raises(TypeError):
         encoder("a single string")
-    with pytest.raises(FileNotFoundError, match="not a folder and not an installed package"):
+    with pytest.raises(FileNotFoundError, match="not a folder and not a known backbone package"):
         resolve_backbone("no-such-text-encoder-package")
     with pytest.raises(FileNotFoundError, match="folder not found"):
         resolve_backbone("/no/such/folder")
