@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "caption-filter": ("mdd_core.captioner.filter", "keep captions by MM-Dist and write an automatic-caption dataset"),
     "wmc": ("mdd_core.captioner.wmc", "render, caption, filter: an automatic-caption dataset from motions"),
     "generate": ("mdd_core.generate", "generate motion from a prompt with a trained pipeline"),
+    "convert": ("mdd_core.convert_cmd", "convert a published checkpoint (T2M-GPT VQ-VAE, Guo's evaluator) to a folder"),
 }
 
 USER_ERRORS = (MDDError, ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError)

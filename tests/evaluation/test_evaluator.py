@@ -195,3 +195,14 @@ def test_from_pretrained_shape_mismatch_names_the_file(tiny, tmp_path):
     save_file(weights, str(folder / "model.safetensors"))
     with pytest.raises(CheckpointError, match=r"model\.safetensors.*motion_encoder\.input_emb\.weight"):
         MotionTextEvaluator.from_pretrained(folder)
+
+
+def test_convert_command_writes_the_official_evaluator_as_a_folder(model, batch, tmp_path):
+    from mdd_core.cli import main
+
+    words, pos, cap_lens, motions, m_lens = batch
+    path, meta = _write_official(tmp_path, model)
+    out = tmp_path / "evaluator"
+    assert main(["convert", "guo-evaluator", str(path), "--meta", str(meta), "--out", str(out)]) == 0
+    loaded = MotionTextEvaluator.from_pretrained(out)
+    torch.testing.assert_close(loaded.embed_motion(motions, m_lens), model.embed_motion(motions, m_lens))
