@@ -29,6 +29,7 @@ class SkeletonDef:
     face_joint_indx: tuple[int, int, int, int]  # r_hip, l_hip, r_shoulder, l_shoulder
     min_frames: int  # shortest clip kept by the datasets (at ``fps``)
     max_frames: int
+    metres_per_unit: float = 1.0  # joint positions' unit: HumanML3D metres, KIT-ML millimetres
 
     @property
     def num_joints(self) -> int:
@@ -137,6 +138,7 @@ KIT = SkeletonDef(
     face_joint_indx=(11, 16, 5, 8),
     min_frames=24,
     max_frames=196,
+    metres_per_unit=0.001,
 )
 
 SKELETONS: dict[str, SkeletonDef] = {"t2m": T2M, "kit": KIT}

@@ -29,7 +29,7 @@ import numpy as np
 
 from mdd_core.config import atomic_write_text
 from mdd_core.errors import DatasetError
-from mdd_core.skeleton import get_skeleton
+from mdd_core.skeleton import SKELETONS, get_skeleton
 
 SPLITS = ("train", "val", "test")
 CAPTION_KINDS = ("curated", "automatic")
@@ -118,6 +118,26 @@ class Item:
     captions: list[Caption]
 
 
+def detect_skeleton(root: Path) -> str:
+    """The skeleton of a folder without ``dataset.json``, from its data (not its name): the width
+    of ``Mean.npy``, else of the first ``new_joint_vecs/*.npy`` (263: HumanML3D's SMPL-22, 251: KIT-ML)."""
+    by_width = {s.feature_dim: s.name for s in SKELETONS.values()}
+    source = root / "Mean.npy"
+    if not source.is_file():
+        source = next(iter(sorted((root / "new_joint_vecs").glob("*.npy"))), None)
+        if source is None:
+            raise DatasetError(f"{root}: no dataset.json, Mean.npy or new_joint_vecs/*.npy to tell the skeleton from")
+    try:
+        shape = np.load(source, mmap_mode="r", allow_pickle=False).shape
+    except (ValueError, OSError) as exc:
+        raise DatasetError(f"{source}: not a plain .npy array ({exc})") from None
+    width = shape[-1] if shape else None
+    if width not in by_width:
+        known = ", ".join(f"{w} ({n})" for w, n in by_width.items())
+        raise DatasetError(f"{source}: feature width {width} matches no known skeleton ({known}); add a dataset.json")
+    return by_width[width]
+
+
 class HumanML3DFolder:
     """Read access to a dataset folder in HumanML3D layout."""
 
@@ -130,11 +150,10 @@ class HumanML3DFolder:
         info_path = self.root / "dataset.json"
         if info_path.is_file():
             self.info = DatasetInfo.from_file(info_path)
-        else:  # an upstream HumanML3D / KIT-ML folder
-            kit = "kit" in self.root.name.lower()
-            self.info = DatasetInfo(
-                name=self.root.name, skeleton="kit" if kit else "t2m", fps=12.5 if kit else 20.0, source=self.root.name
-            )
+        else:  # an upstream HumanML3D / KIT-ML folder: the skeleton follows from the feature width
+            skeleton = get_skeleton(detect_skeleton(self.root))
+            name = self.root.name
+            self.info = DatasetInfo(name=name, skeleton=skeleton.name, fps=skeleton.fps, source=name)
         self.skeleton = get_skeleton(self.info.skeleton)
 
     # --- ids and files -------------------------------------------------------------

@@ -38,6 +38,9 @@ from mdd_core.training.checkpoint import load_tensors, read_json, save_tensors
 from mdd_core.vq.tokenize import load_token_split
 
 DEFAULT_CAPTION_DROP = {"curated": 0.05, "automatic": 0.95}
+# Sub-span captions: T2M-GPT's token dataset keeps every non-empty span ("t2m-gpt"); "min-length"
+# holds spans to the whole clips' minimum (the skeleton's shortest clip, 10 tokens on SMPL-22).
+SPAN_RULES = ("t2m-gpt", "min-length")
 TEXT_CACHE_FORMAT = "mdd-text-cache"
 AUGMENT_PROBABILITY = 1.0 / 3.0
 
@@ -100,14 +103,19 @@ class Source:
     caption_drop: float
     train: list[TokenItem]
     val: list[TokenItem]
+    spans_kept: int = 0  # train sub-span items kept / dropped by the span rule
+    spans_dropped: int = 0
 
 
 def split_items(folder: HumanML3DFolder, cache: Path, split: str, frames_per_token: int, min_tokens: int,
-                vq_config=None) -> list[TokenItem]:
-    """Items of one split: whole clips with their whole-clip captions, one item per sub-span caption."""
+                vq_config=None, span_min_tokens: int | None = None) -> tuple[list[TokenItem], int, int]:
+    """Items of one split: whole clips with their whole-clip captions, one item per sub-span caption,
+    and how many sub-span items were kept and dropped. Whole clips need ``min_tokens`` tokens, spans
+    ``span_min_tokens`` (default the same)."""
+    span_min = min_tokens if span_min_tokens is None else span_min_tokens
     tokens = load_token_split(cache, split, vq_config)
     fps = folder.info.fps
-    items = []
+    items, kept, dropped = [], 0, 0
     for clip_id, clip_tokens in zip(tokens.ids, tokens.tokens, strict=True):
         try:
             captions = folder.load_captions(clip_id)
@@ -120,19 +128,25 @@ def split_items(folder: HumanML3DFolder, cache: Path, split: str, frames_per_tok
             if c.whole_clip or not c.text.strip():
                 continue
             span = clip_tokens[int(c.start * fps / frames_per_token): int(c.end * fps / frames_per_token)]
-            if len(span) >= min_tokens:
+            if len(span) >= max(span_min, 1):
                 items.append(TokenItem(span.to(torch.long).clone(), [c.text]))
-    return items
+                kept += 1
+            else:
+                dropped += 1
+    return items, kept, dropped
 
 
 def load_sources(specs: Sequence[SourceSpec], frames_per_token: int, min_tokens: int | None = None,
-                 vq_config=None, vq_weights_sha256: str | None = None) -> list[Source]:
+                 vq_config=None, vq_weights_sha256: str | None = None, spans: str = "t2m-gpt") -> list[Source]:
     """Read every source; token caches must come from the given VQ-VAE (config and weights).
 
-    Items shorter than ``min_tokens`` are left out (default: the skeleton's shortest clip, 40 frames for
-    SMPL-22, the shortest motion the pipeline generates)."""
+    Whole clips shorter than ``min_tokens`` are left out (default: the skeleton's shortest clip, 40
+    frames for SMPL-22, the shortest motion the pipeline generates); sub-span captions follow ``spans``
+    (:data:`SPAN_RULES`; T2M-GPT's token training keeps every non-empty span)."""
     if not specs:
         raise ValueError("give at least one source (data=DIR,tokens=DIR)")
+    if spans not in SPAN_RULES:
+        raise ValueError(f"spans={spans!r}: expected one of {SPAN_RULES}")
     total = sum(s.weight for s in specs)
     sources = []
     for spec in specs:
@@ -145,13 +159,16 @@ def load_sources(specs: Sequence[SourceSpec], frames_per_token: int, min_tokens:
             raise CheckpointError(f"{spec.tokens}: {cache_info.get('frames_per_token')} frames per token, "
                                   f"expected {frames_per_token}")
         shortest = -(-folder.skeleton.min_frames // frames_per_token) if min_tokens is None else min_tokens
-        train = split_items(folder, spec.tokens, "train", frames_per_token, shortest, vq_config)
+        span_min = 1 if spans == "t2m-gpt" else shortest
+        train, kept, dropped = split_items(folder, spec.tokens, "train", frames_per_token, shortest, vq_config,
+                                           span_min)
         if not train:
             raise DatasetError(f"{spec.data}: no train item has captions and at least {shortest} tokens")
         has_val = (spec.tokens / "tokens_val.safetensors").is_file() and folder.has_split("val")
-        val = split_items(folder, spec.tokens, "val", frames_per_token, shortest, vq_config) if has_val else []
+        val = split_items(folder, spec.tokens, "val", frames_per_token, shortest, vq_config, span_min)[0] if has_val \
+            else []
         drop = DEFAULT_CAPTION_DROP[folder.info.caption_kind] if spec.caption_drop is None else spec.caption_drop
-        sources.append(Source(folder.info.name, folder.info, spec.weight / total, drop, train, val))
+        sources.append(Source(folder.info.name, folder.info, spec.weight / total, drop, train, val, kept, dropped))
     return sources
 
 
@@ -294,9 +311,13 @@ class MixedTokenData:
         s0, _, d0 = captions.get(self.sources[0].train[0].captions[0]).shape
         self._blank = torch.zeros(s0, 1, d0, dtype=captions.states.dtype)
 
-    def batch(self, step: int) -> TokenBatch:
-        """The global batch of ``step`` (identical on every process and after any resume)."""
-        u = np.random.default_rng([self.seed, 7, step]).random((self.batch_size, 8))
+    def batch(self, step: int, rank: int = 0, world: int = 1) -> TokenBatch:
+        """Rank ``rank``'s slice of the global batch of ``step`` (identical after any resume), built
+        alone: equal to ``batch(step).shard(rank, world)`` without making the other ranks' rows."""
+        if self.batch_size % world:
+            raise ValueError(f"global batch {self.batch_size} does not divide among {world} processes")
+        per = self.batch_size // world
+        u = np.random.default_rng([self.seed, 7, step]).random((self.batch_size, 8))[rank * per: (rank + 1) * per]
         tokens, texts, drops, sources = [], [], [], []
         for row in u:
             k = int(np.searchsorted(self._cumulative, row[0], side="right"))

@@ -36,6 +36,7 @@ from torch import nn
 
 from mdd_core.config import ConfigBase
 from mdd_core.diffusion.data import (
+    SPAN_RULES,
     CaptionCache,
     MixedTokenData,
     Source,
@@ -116,6 +117,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weight-decay", type=float, default=4.5e-2)
     p.add_argument("--grad-clip", type=float, default=0.5)
     p.add_argument("--ema-decay", type=float, default=0.0, help="EMA of the weights, used for sampling (0 = off)")
+    p.add_argument("--spans", choices=SPAN_RULES, default="t2m-gpt",
+                   help="sub-span captions: t2m-gpt keeps every non-empty span (T2M-GPT's token training); "
+                        "min-length drops spans shorter than the shortest clip (10 tokens on SMPL-22)")
     p.add_argument("--token-aug", action="store_true", help="drop one token at head or tail with prob 1/3 (DEV)")
     p.add_argument("--val-every", type=int, default=1000)
     p.add_argument("--val-items", type=int, default=256, help="val items per validation (in order)")
@@ -173,7 +177,7 @@ class Trainer:
     seed: int
 
     def get_batch(self, step: int) -> TokenBatch:
-        return self.data.batch(step).shard(self.info.rank, self.info.world_size).to(self.info.device)
+        return self.data.batch(step, self.info.rank, self.info.world_size)  # on CPU: the loop moves it
 
     def loss_fn(self, model: nn.Module, batch: TokenBatch) -> tuple[torch.Tensor, dict[str, Any]]:
         schedule, device = self.schedule, batch.tokens.device
@@ -257,7 +261,8 @@ def prepare(args: argparse.Namespace, info: ddp.DistInfo | None = None, *,
     vq = VQVAE.from_pretrained(args.vq)
     specs = [parse_source(s) for s in args.source]
     fpt = vq.config.frames_per_token
-    sources = load_sources(specs, fpt, vq_config=vq.config, vq_weights_sha256=weights_hash(vq))
+    sources = load_sources(specs, fpt, vq_config=vq.config, vq_weights_sha256=weights_hash(vq),
+                           spans=getattr(args, "spans", "t2m-gpt"))
     kinds = {(s.info.skeleton, float(s.info.fps)) for s in sources}
     if len(kinds) != 1:
         raise ValueError(f"--source: all datasets must share one skeleton and fps, got {sorted(kinds)}")
@@ -317,6 +322,8 @@ def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
     trainer = prepare(args, info)
     if info.is_main:
         for s in trainer.sources:
+            print(f"train: {s.name}: {len(s.train)} train items; sub-span captions ({args.spans} rule): "
+                  f"{s.spans_kept} kept, {s.spans_dropped} dropped")
             if not s.info.commercial_use:
                 print(f"train: note: dataset {s.info.name!r} ({s.info.licence}) does not allow commercial use; "
                       "the model's model_index.json records it")

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
+from mdd_core.skeleton import get_skeleton
+
 L_ANKLE, R_ANKLE, L_TOE, R_TOE = 7, 8, 10, 11
 SKATING_FEET = (L_TOE, R_TOE)  # GMD uses the toe joints (SMPL "foot")
 FOOT_JOINTS = (L_ANKLE, R_ANKLE, L_TOE, R_TOE)
@@ -351,10 +353,27 @@ class PhysicsMetrics:
         return asdict(self)
 
 
-def physics_metrics(joints: Any, fps: float = 20.0, *, floor: float | str = 0.0) -> PhysicsMetrics:
-    """All plausibility metrics of one clip with the default thresholds (GMD's for skating)."""
-    skating = foot_skating(joints, fps, floor=floor)
-    floats = floating(joints, fps, floor=floor)
+def in_metres(joints: Any, skeleton: str = "t2m") -> tuple[np.ndarray, tuple[int, ...], tuple[int, ...]]:
+    """Joints of ``skeleton`` in metres (KIT-ML's are millimetres), its toe joints and its foot joints."""
+    sk = get_skeleton(skeleton)
+    p = np.asarray(joints, dtype=np.float64)
+    if p.ndim != 3 or p.shape[1] != sk.num_joints:
+        raise ValueError(f"joints: expected (T, {sk.num_joints}, 3) for skeleton {sk.name!r}, got {p.shape}")
+    toes = (sk.fid_l[1], sk.fid_r[1])
+    return p * sk.metres_per_unit, toes, (*sk.fid_l, *sk.fid_r)
+
+
+def physics_metrics(joints: Any, fps: float = 20.0, *, floor: float | str = 0.0,
+                    skeleton: str = "t2m") -> PhysicsMetrics:
+    """All plausibility metrics of one clip with the default thresholds (GMD's for skating).
+
+    ``joints`` are in ``skeleton``'s unit and converted to metres first, so the thresholds (5 cm,
+    0.5 m/s, 1 mm) mean the same on HumanML3D and KIT-ML; ``floor`` is in metres."""
+    joints, toes, feet = in_metres(joints, skeleton)
+    if floor == "lowest":  # this skeleton's ankles and toes, not SMPL-22's indices
+        floor = float(joints[:, list(feet), 1].min())
+    skating = foot_skating(joints, fps, floor=floor, feet=toes)
+    floats = floating(joints, fps, floor=floor, feet=feet)
     depth = ground_penetration(joints, floor=floor)
     return PhysicsMetrics(
         skating_ratio=skating.ratio,
@@ -367,10 +386,11 @@ def physics_metrics(joints: Any, fps: float = 20.0, *, floor: float | str = 0.0)
     )
 
 
-def mean_physics_metrics(clips: Any, fps: float = 20.0, *, floor: float | str = 0.0) -> PhysicsMetrics:
+def mean_physics_metrics(clips: Any, fps: float = 20.0, *, floor: float | str = 0.0,
+                         skeleton: str = "t2m") -> PhysicsMetrics:
     """Per-clip metrics averaged over clips (each clip counts once, as GMD averages its ratio);
     ``penetration_max_m`` is the maximum over clips."""
-    rows = [physics_metrics(c, fps, floor=floor) for c in clips]
+    rows = [physics_metrics(c, fps, floor=floor, skeleton=skeleton) for c in clips]
     if not rows:
         raise ValueError("clips: expected at least one clip")
     values = {k: float(np.mean([r.as_dict()[k] for r in rows])) for k in rows[0].as_dict()}

@@ -375,7 +375,7 @@ def _run_source(source: MotionSource, pools: list[list[EvalItem]], mm_sets: list
         first_emb.append(evaluation.motions(motions, source.name))
         if physics is not None:
             joints = [features_to_joints(m, physics.skeleton) for m in motions]
-            plausibility.append(mean_physics_metrics(joints, physics.fps).as_dict())
+            plausibility.append(mean_physics_metrics(joints, physics.fps, skeleton=physics.skeleton).as_dict())
     multi = np.concatenate(multi_emb) if multi_emb else None
     return np.concatenate(first_emb), multi, _physics(plausibility) if plausibility else None
 
@@ -406,9 +406,8 @@ def run_protocol(test: TestSet, sources: Sequence[MotionSource], evaluation: Eva
     if mm_texts > pooled:
         raise ValueError(f"MModality: {mm_texts} texts asked (mm_texts, --mm-texts), the {test.split} split gives "
                          f"{pooled} pooled items")
-    physics = opts.physics and test.skeleton == "t2m"
-    notes = [] if physics or not opts.physics else [f"physics metrics skipped: they need SMPL-22 joints, the "
-                                                    f"dataset's skeleton is {test.skeleton}"]
+    physics = opts.physics  # per skeleton: its feet, its unit converted to metres (physics.physics_metrics)
+    notes: list[str] = []
     values: dict[str, dict[str, list[float]]] = {s.name: {} for s in sources}
     gt_values: dict[str, list[float]] = {}
     if len(values) != len(sources):

@@ -5,13 +5,16 @@ from __future__ import annotations
 import torch
 
 from mdd_core.representation import features_to_joints_torch
+from mdd_core.skeleton import get_skeleton
 from mdd_core.vq.model import VQVAE
 
 
-def mpjpe_mm(pred: torch.Tensor, gt: torch.Tensor) -> tuple[float, float]:
-    """(root-aligned MPJPE as MoMask computes it, global MPJPE) in mm for joints (..., J, 3) in metres."""
+def mpjpe_mm(pred: torch.Tensor, gt: torch.Tensor, metres_per_unit: float = 1.0) -> tuple[float, float]:
+    """(root-aligned MPJPE as MoMask computes it, global MPJPE) in mm for joints (..., J, 3) in the
+    skeleton's unit (``metres_per_unit``: 1 for HumanML3D's metres, 0.001 for KIT-ML's millimetres)."""
+    mm = 1000.0 * metres_per_unit
     aligned = (pred - pred[..., :1, :]) - (gt - gt[..., :1, :])
-    return float(aligned.norm(dim=-1).mean()) * 1000.0, float((pred - gt).norm(dim=-1).mean()) * 1000.0
+    return float(aligned.norm(dim=-1).mean()) * mm, float((pred - gt).norm(dim=-1).mean()) * mm
 
 
 @torch.no_grad()
@@ -19,6 +22,7 @@ def validation_metrics(
     model: VQVAE, clips: list[torch.Tensor], skeleton: str, device: torch.device, batch: int = 32
 ) -> dict[str, float]:
     """Reconstruct normalised val clips (each at its own length, multiple of 4) and measure them."""
+    unit = get_skeleton(skeleton).metres_per_unit
     order = sorted(range(len(clips)), key=lambda i: len(clips[i]))
     n_frames, aligned, glob, rec = 0, 0.0, 0.0, 0.0
     counts = torch.zeros(model.config.nb_code)
@@ -34,7 +38,7 @@ def validation_metrics(
             rec += float(torch.nn.functional.smooth_l1_loss(x_rec[j, :n], x[j, :n])) * n
             pred = features_to_joints_torch(model.denormalize(x_rec[j, :n]), skeleton)
             gt = features_to_joints_torch(model.denormalize(x[j, :n]), skeleton)
-            a, g = mpjpe_mm(pred, gt)
+            a, g = mpjpe_mm(pred, gt, unit)
             aligned, glob, n_frames = aligned + a * n, glob + g * n, n_frames + n
     p = counts / counts.sum().clamp_min(1)
     return {

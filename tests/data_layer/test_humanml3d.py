@@ -77,3 +77,27 @@ def test_reader_errors_name_the_folder(tmp_path) -> None:
 def test_unknown_caption_kind_is_refused() -> None:
     with pytest.raises(DatasetError, match="caption_kind"):
         DatasetInfo(name="x", caption_kind="handwritten")
+
+
+def _upstream(root, width: int, *, mean: bool = True, motions: int = 1):
+    """An upstream-style folder (no dataset.json) with ``width``-D features."""
+    (root / "new_joint_vecs").mkdir(parents=True)
+    for k in range(motions):
+        np.save(root / "new_joint_vecs" / f"{k:06d}.npy", np.zeros((50, width), np.float32))
+    if mean:
+        np.save(root / "Mean.npy", np.zeros(width, np.float32))
+        np.save(root / "Std.npy", np.ones(width, np.float32))
+    return root
+
+
+def test_upstream_skeleton_comes_from_the_data_not_the_folder_name(tmp_path) -> None:
+    kit = HumanML3DFolder(_upstream(tmp_path / "HumanML3D", 251))  # a KIT-ML folder under another name
+    assert (kit.info.skeleton, kit.info.fps, kit.skeleton.feature_dim) == ("kit", 12.5, 251)
+    t2m = HumanML3DFolder(_upstream(tmp_path / "kit_copy", 263))
+    assert (t2m.info.skeleton, t2m.info.fps) == ("t2m", 20.0)
+    no_mean = HumanML3DFolder(_upstream(tmp_path / "plain", 251, mean=False))  # the first motion file decides
+    assert no_mean.info.skeleton == "kit"
+    with pytest.raises(DatasetError, match=r"Mean.npy: feature width 100 matches no known skeleton"):
+        HumanML3DFolder(_upstream(tmp_path / "odd", 100))
+    with pytest.raises(DatasetError, match="no dataset.json, Mean.npy or new_joint_vecs"):
+        HumanML3DFolder(_upstream(tmp_path / "bare", 263, mean=False, motions=0))

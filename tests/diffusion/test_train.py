@@ -291,3 +291,32 @@ def test_two_gloo_processes_agree(work, encoder, tmp_path):
     for key in r0:
         assert torch.equal(r0[key], r1[key]), key
     assert int(r0["lt_count"].sum()) == 4 * 8  # both ranks' timesteps went into the statistics
+
+
+def test_a_rank_builds_only_its_slice_and_equals_the_shard(work):
+    sources = load_sources([make_source_spec(*work["cur"])], 4)
+    data = MixedTokenData(sources, fake_cache(sources), 8, pad_id=K + 1, max_tokens=49, seed=0)
+    whole = data.batch(3)
+    for r in range(4):
+        part, expected = data.batch(3, r, 4), whole.shard(r, 4)
+        for name in ("tokens", "lengths", "text_states", "text_mask", "drop", "source"):
+            assert torch.equal(getattr(part, name), getattr(expected, name)), name
+    with pytest.raises(ValueError, match="divide"):
+        data.batch(0, 0, 3)
+
+
+def test_span_rule_keeps_short_spans_as_t2m_gpt_and_counts_them(tmp_path, work):
+    from mdd_core.data.humanml3d import Caption
+
+    d, t = write_source(tmp_path, work["vq"], "spans", "curated", lengths=(12, 16))
+    first = d / "texts" / "spans000.txt"  # a train clip of >= 12 tokens
+    # a 1.2 s span (6 tokens at 20 fps): T2M-GPT's token dataset keeps it, "min-length" (10 tokens) drops it
+    with open(first, "a", encoding="utf-8") as f:
+        f.write(Caption("a short span", start=0.4, end=1.6).to_line() + "\n")
+    t2m = load_sources([make_source_spec(d, t)], 4)[0]
+    strict = load_sources([make_source_spec(d, t)], 4, spans="min-length")[0]
+    assert len(t2m.train) == len(strict.train) + 1
+    assert t2m.spans_kept == strict.spans_kept + 1 and strict.spans_dropped == t2m.spans_dropped + 1
+    assert any(len(i.tokens) == 6 and i.captions == ["a short span"] for i in t2m.train)
+    with pytest.raises(ValueError, match="spans="):
+        load_sources([make_source_spec(d, t)], 4, spans="all")

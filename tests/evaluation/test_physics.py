@@ -231,3 +231,26 @@ def test_inputs_are_checked() -> None:
         physics.foot_skating(_slide(1.0), floor="ground")
     with pytest.raises(ValueError, match="fps=0"):
         physics.floating(_slide(1.0), fps=0)
+
+
+def _kit_slide(speed_m_s: float, fps: float = 12.5, frames: int = 30) -> np.ndarray:
+    """KIT-ML joints (T, 21, 3) in millimetres: feet (14, 15, 19, 20) 20 mm above y = 0, the rest at 1 m."""
+    pose = np.zeros((21, 3))
+    pose[:, 1] = 1000.0
+    pose[[14, 15, 19, 20], 1] = 20.0
+    t = np.arange(frames)[:, None]
+    return pose[None] + (t * np.array([[speed_m_s * 1000.0 / fps, 0.0, 0.0]]))[:, None, :]
+
+
+def test_kit_millimetres_are_metres_to_the_metrics() -> None:
+    sliding = physics.physics_metrics(_kit_slide(1.0), 12.5, skeleton="kit")
+    assert sliding.skating_ratio > 0.8  # 2 cm high counts as contact: the unit was converted
+    assert sliding.skating_distance_m == pytest.approx(0.08)
+    assert sliding.jitter_m_s2 == pytest.approx(0.0, abs=1e-9)
+    planted = physics.mean_physics_metrics([_kit_slide(0.0)], 12.5, skeleton="kit")
+    assert planted.skating_ratio == 0.0
+    assert planted.floating_m == pytest.approx(0.02)
+    lowest = physics.physics_metrics(_kit_slide(0.0), 12.5, skeleton="kit", floor="lowest")
+    assert lowest.floating_m == pytest.approx(0.0)  # KIT's feet, not SMPL-22's indices 7, 8, 10, 11
+    with pytest.raises(ValueError, match=r"expected \(T, 21, 3\) for skeleton 'kit'"):
+        physics.physics_metrics(_slide(1.0), skeleton="kit")

@@ -146,3 +146,13 @@ def test_missing_foreign_corrupt_and_mismatched_folders(tmp_path):
     (tmp_path / "vq" / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(CheckpointError, match="DenoiserConfig"):
         VQVAE.from_pretrained(tmp_path / "vq")
+
+
+def test_mpjpe_is_millimetres_for_each_skeletons_unit():
+    from mdd_core.vq.validation import mpjpe_mm
+
+    gt = torch.zeros(5, 21, 3)
+    pred = gt.clone()
+    pred[..., 1:, 0] = 30.0  # 30 units off on every joint but the root
+    assert mpjpe_mm(pred, gt, 0.001)[0] == pytest.approx(30.0 * 20 / 21)  # KIT-ML: millimetres stay millimetres
+    assert mpjpe_mm(pred / 1000.0, gt, 1.0)[0] == pytest.approx(30.0 * 20 / 21)  # HumanML3D: metres
