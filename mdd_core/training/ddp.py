@@ -10,11 +10,15 @@ import dataclasses
 import datetime
 import inspect
 import os
+import socket
+from pathlib import Path
 
 import torch
 import torch.distributed as dist
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
+
+from mdd_core.errors import CheckpointError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,3 +102,35 @@ def all_gather_tensor(t: torch.Tensor, info: DistInfo) -> list[torch.Tensor]:
     out = [torch.empty_like(t) for _ in range(info.world_size)]
     dist.all_gather(out, t)
     return [o.cpu() for o in out]
+
+
+def check_shared_folder(folder: str | os.PathLike, info: DistInfo) -> None:
+    """Fail on every rank, naming the folder and host, unless all ranks see the same ``folder``.
+
+    Rank 0 writes checkpoints, logs and caches there and the others read them, so under torchrun on
+    several nodes the folder must be on a filesystem that every node mounts at the same path.
+    """
+    folder = Path(folder)
+    if not info.distributed:
+        return
+    if info.is_main:
+        folder.mkdir(parents=True, exist_ok=True)
+    # rank 0's random token, given to every rank (no RNG of torch, numpy or Python is touched)
+    token = torch.tensor(list(os.urandom(8)), dtype=torch.uint8) if info.is_main else torch.zeros(8, dtype=torch.uint8)
+    token = all_gather_tensor(token, info)[0]
+    marker = folder / f".shared-check-{bytes(token.tolist()).hex()}"
+    if info.is_main:
+        marker.write_text(socket.gethostname(), encoding="utf-8")
+    barrier(info)
+    missing = not marker.is_file()
+    failed = any_rank(missing, info)
+    barrier(info)
+    if info.is_main:
+        marker.unlink(missing_ok=True)
+    if failed:
+        where = f"rank {info.rank} on {socket.gethostname()}"
+        raise CheckpointError(
+            f"{folder}: {'this' if missing else 'another'} rank ({where if missing else 'see its error'}) does "
+            "not see the files rank 0 writes there; with torchrun on several nodes, --out must be a folder on a "
+            "filesystem shared by all nodes, at the same path"
+        )

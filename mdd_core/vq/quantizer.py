@@ -129,7 +129,14 @@ class QuantizeEMAReset(nn.Module):
         return torch.exp(-(p * torch.log(p + 1e-7)).sum())
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Quantise ``x`` (B, code_dim, T') -> (x_q straight-through, commitment loss, perplexity)."""
+        """Quantise ``x`` (B, code_dim, T') -> (x_q straight-through, commitment loss, perplexity).
+
+        Always in float32, also under autocast: bf16 distances would pick other codes and bf16 sums
+        would lose most of the EMA statistics."""
+        with torch.autocast(x.device.type, enabled=False):
+            return self._forward(x.float())
+
+    def _forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         b, d, t = x.shape
         if d != self.code_dim:
             raise ValueError(f"quantizer: expected {self.code_dim} channels, got {d}")
