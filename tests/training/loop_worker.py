@@ -34,7 +34,7 @@ def main(argv: list[str]) -> int:
             return inner(step)
 
         model = tiny_vq()
-        cfg = loop_config(total_steps=args.steps, ckpt_every=args.ckpt_every)
+        cfg = loop_config(total_steps=args.steps, ckpt_every=args.ckpt_every, batch_size=8)
         result = fit(model, make_loss_fn(not args.no_noise), get_batch, cfg, args.out, info=info, resume=args.resume)
         save_tensors(Path(args.out) / f"final_rank{info.rank}.safetensors", model.state_dict())
         return 0 if result.step == args.steps else 1
