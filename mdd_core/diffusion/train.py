@@ -56,6 +56,7 @@ from mdd_core.text.hsa import HSAConfig, HSAHead, HSATextEncoder
 from mdd_core.training import checkpoint as ckpt
 from mdd_core.training import ddp
 from mdd_core.training.loop import FitResult, LoopConfig, fit
+from mdd_core.training.options import add_loop_arguments, loop_options
 from mdd_core.vq.model import VQVAE
 from mdd_core.vq.tokenize import weights_hash
 
@@ -131,6 +132,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stop-after", type=int, default=None, help="checkpoint and stop at this step (sessions)")
     p.add_argument("--device", default=None, help="cpu, cuda (default: cuda:LOCAL_RANK if available)")
     p.add_argument("--no-progress", action="store_true")
+    add_loop_arguments(p)
 
 
 def _denoiser_config(spec: str, num_codes: int, condition_dim: int) -> DenoiserConfig:
@@ -230,9 +232,11 @@ class Trainer:
         metrics["val_loss"] = float(sums[:, 0].sum() / sums[:, 2].sum())
         return metrics
 
-    def fit(self, out: Path, *, resume: bool = False, stop_after: int | None = None) -> FitResult:
+    def fit(self, out: Path, *, resume: bool = False, stop_after: int | None = None,
+            allow_changes: bool = False) -> FitResult:
         return fit(self.module, self.loss_fn, self.get_batch, self.loop, out, info=self.info,
-                   validate=self.validate if self.val_batches else None, resume=resume, stop_after=stop_after)
+                   validate=self.validate if self.val_batches else None, resume=resume, stop_after=stop_after,
+                   allow_changes=allow_changes)
 
     def pipeline(self, weights: dict[str, torch.Tensor] | None = None) -> MDDPipeline:
         """The pipeline of the current (or the given, e.g. EMA) weights."""
@@ -276,6 +280,7 @@ def prepare(args: argparse.Namespace, info: ddp.DistInfo | None = None, *,
     captions = all_captions(sources)
     key = caption_cache_key(text_config.to_dict(), captions)
     cache_path = Path(args.out) / TEXT_CACHE_NAME
+    ddp.check_shared_folder(args.out, info)  # rank 0 writes the cache there: several nodes need a shared --out
     cache = CaptionCache.load(cache_path, key) if info.is_main else None
     if info.is_main and cache is None:  # the main process builds it; the others read it after the barrier
         encoder = encoder or HSATextEncoder(text_config)
@@ -306,7 +311,7 @@ def prepare(args: argparse.Namespace, info: ddp.DistInfo | None = None, *,
                       schedule="step", warmup_steps=args.warmup, milestones=tuple(args.milestones), gamma=args.gamma,
                       grad_clip=args.grad_clip, ema_decay=args.ema_decay, log_every=args.log_every,
                       val_every=args.val_every if val_batches else 0, ckpt_every=args.ckpt_every, seed=args.seed,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, batch_size=args.batch_size, **loop_options(args))
     return Trainer(module, schedule, data, sources, text_config, encoder, vq, loop, info, val_batches, args.seed)
 
 
@@ -328,7 +333,7 @@ def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
                 print(f"train: note: dataset {s.info.name!r} ({s.info.licence}) does not allow commercial use; "
                       "the model's model_index.json records it")
     out = Path(args.out)
-    result = trainer.fit(out, resume=args.resume, stop_after=args.stop_after)
+    result = trainer.fit(out, resume=args.resume, stop_after=args.stop_after, allow_changes=args.allow_changes)
     if not info.is_main:
         return 0
     summary = ", ".join(f"{k} {v:.4g}" for k, v in sorted(result.metrics.items()))

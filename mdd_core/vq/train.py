@@ -26,6 +26,7 @@ from mdd_core.data.humanml3d import HumanML3DFolder
 from mdd_core.errors import DatasetError
 from mdd_core.training import ddp
 from mdd_core.training.loop import FitResult, LoopConfig, fit
+from mdd_core.training.options import add_loop_arguments, loop_options
 from mdd_core.training.sampler import EpochSampler, shard
 from mdd_core.vq.losses import vq_loss
 from mdd_core.vq.model import VQVAE, VQVAEConfig
@@ -55,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stop-after", type=int, default=None, help="checkpoint and stop at this step (sessions)")
     p.add_argument("--device", default=None, help="cpu, cuda (default: cuda:LOCAL_RANK if available)")
     p.add_argument("--no-progress", action="store_true")
+    add_loop_arguments(p)
 
 
 def _model_config(spec: str, input_dim: int) -> VQVAEConfig:
@@ -106,12 +108,12 @@ def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
     norm_train = [(c - mean) / std for c in train]
     sampler = EpochSampler(len(train), args.batch_size, args.seed)
 
-    def get_batch(step: int) -> torch.Tensor:
+    def get_batch(step: int) -> torch.Tensor:  # this rank's rows only, on CPU (the loop moves them)
         idx = sampler.indices(step)
         rng = sampler.rng(step)
         starts = [int(rng.integers(0, len(norm_train[i]) - args.window + 1)) for i in idx]
-        windows = np.stack([norm_train[i][s : s + args.window] for i, s in zip(idx, starts, strict=True)])
-        return torch.from_numpy(shard(windows, info.rank, info.world_size)).to(info.device)
+        mine = shard(np.stack([idx, starts], axis=1), info.rank, info.world_size)
+        return torch.from_numpy(np.stack([norm_train[i][s : s + args.window] for i, s in mine]))
 
     def loss_fn(m: torch.nn.Module, x: torch.Tensor):
         x_rec, commit, perplexity = m(x)
@@ -142,6 +144,8 @@ def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
         ckpt_every=args.ckpt_every,
         seed=args.seed,
         progress=not args.no_progress,
+        batch_size=args.batch_size,
+        **loop_options(args),
     )
     result = fit(
         model,
@@ -153,6 +157,7 @@ def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
         validate=validate,
         resume=args.resume,
         stop_after=args.stop_after,
+        allow_changes=getattr(args, "allow_changes", False),
     )
     return _finish(result, model, Path(args.out), config, info)
 
