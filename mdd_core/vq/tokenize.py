@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from mdd_core.data.humanml3d import SPLITS, HumanML3DFolder
+from mdd_core.device import default_device
 from mdd_core.errors import CheckpointError
 from mdd_core.training.checkpoint import atomic_folder, load_tensors, read_json, save_tensors
 from mdd_core.vq.model import VQVAE, VQVAEConfig
@@ -54,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="token cache folder to write")
     p.add_argument("--splits", nargs="+", default=list(SPLITS), help="splits to encode (default: all three)")
     p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda when available)")
 
 
 @torch.no_grad()
@@ -137,7 +138,7 @@ def load_token_split(cache: str | Path, split: str, config: VQVAEConfig | None =
 
 
 def run(args: argparse.Namespace) -> int:
-    model = VQVAE.from_pretrained(args.vq, device=args.device)
+    model = VQVAE.from_pretrained(args.vq, device=default_device(args.device))
     folder = HumanML3DFolder(args.data)
     if folder.skeleton.feature_dim != model.config.input_dim:
         raise ValueError(
