@@ -253,7 +253,8 @@ def _worker_init(worker_id: int) -> None:
 def _check_resumable(meta: dict, config: LoopConfig, info: DistInfo, folder: Path) -> None:
     old = meta.get("loop_config", {})
     new = config.to_dict()
-    changed = [f"{k} {old[k]} -> {new[k]}" for k in RUN_DEFINING if old.get(k) not in (None, 0) and old[k] != new[k]]
+    known = [k for k in RUN_DEFINING if k in old and not (k == "batch_size" and old[k] == 0)]  # 0: not recorded
+    changed = [f"{k} {old[k]} -> {new[k]}" for k in known if old[k] != new[k]]
     if meta.get("world_size") is not None and meta["world_size"] != info.world_size:
         changed.append(f"world size {meta['world_size']} -> {info.world_size}")
     if changed:
@@ -315,8 +316,9 @@ def fit(
     if not isinstance(model_config, ConfigBase):
         model_config = None  # only our own configs go to config.json
     last_saved: Path | None = None
-    sizes = {"batch": config.batch_size, "world_size": info.world_size,
-             "rank_batch": config.batch_size // info.world_size if config.batch_size else 0}  # fmt: skip
+    sizes: dict[str, int] = {"world_size": info.world_size}  # logged with every row: what the figures are of
+    if config.batch_size:
+        sizes.update(batch=config.batch_size, rank_batch=config.batch_size // info.world_size)
     first_bad = torch.full((), -1, dtype=torch.long, device=info.device)  # first step with a non-finite loss
 
     def check_finite() -> None:
