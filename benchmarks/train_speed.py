@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/train_speed.py                       # GPU: paper sizes, fp32 and bf16, batch 256/1024
     .venv/bin/python benchmarks/train_speed.py --size tiny --batch 4 --steps 2 --device cpu   # the CI run
+    .venv/bin/python benchmarks/train_speed.py --flops-only --batch 4 --device cpu            # FLOPs per sample only
 
 Each case runs ``mdd_core.training.loop.fit`` (AdamW, the step schedule, autocast, the once-per-log host
 sync, a checkpoint at the end) on synthetic batches of the real shapes: VQ-VAE windows (B, 64, 263);
@@ -163,6 +164,21 @@ def run_case(name: str, size: str, batch: int, precision: str, args: argparse.Na
     return row
 
 
+def _flops_only(args: argparse.Namespace) -> int:
+    device = torch.device(args.device)
+    print("| model | params | batch | GFLOP per step (forward + backward) | GFLOP per sample |")
+    print("| --- | --- | --- | --- | --- |")
+    for name in args.models:
+        for batch in args.batch:
+            model, loss_fn, pool, _ = CASES[name](args.size, batch, device)
+            model.to(device)
+            first = tuple(x.to(device) for x in pool[0]) if isinstance(pool[0], tuple) else pool[0].to(device)
+            flops = step_flops(model, loss_fn, first, device, "fp32")
+            params = sum(p.numel() for p in model.parameters() if p.requires_grad)
+            print(f"| {name} | {params / 1e6:.1f} M | {batch} | {flops / 1e9:.1f} | {flops / batch / 1e9:.2f} |")
+    return 0
+
+
 def _peaks(text: str | None) -> dict[str, float]:
     if not text:
         return {}
@@ -187,9 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--peak-tflops", type=_peaks, default={}, metavar="fp32=67,bf16=989",
                    help="the card's dense peak per precision, for the utilisation column")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    p.add_argument("--flops-only", action="store_true", help="count the FLOPs of one step per case, do not train")
     args = p.parse_args(argv)
     if args.steps < 1 or args.warmup < 0 or (args.warmup and args.warmup % args.steps):
         p.error("--steps must be >= 1 and --warmup a multiple of it")
+    if args.flops_only:
+        return _flops_only(args)
     rows = []
     print("| model | params | batch | precision | steps/s | samples/s | GFLOP/step | TFLOP/s | util | GPU busy |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
