@@ -61,6 +61,14 @@ class QuantizeEMAReset(nn.Module):
         self.register_buffer("code_count", torch.zeros(nb_code))
         self.register_buffer("initialised", torch.zeros((), dtype=torch.bool))
         self.last_code_count: torch.Tensor | None = None  # counts of the last batch (all ranks), for logging
+        # Host-side memo of ``initialised`` once seen true, so that a training step reads no device
+        # flag back (a GPU sync); loading a state dict clears it.
+        self._initialised_seen = False
+        self._sizes_checked = False
+
+    def _load_from_state_dict(self, *args, **kwargs) -> None:
+        self._initialised_seen = False
+        super()._load_from_state_dict(*args, **kwargs)
 
     # -- reset candidates and EMA statistics, identical on every rank -------------------------
 
@@ -71,12 +79,14 @@ class QuantizeEMAReset(nn.Module):
         # Each rank's first min(N, K) rows suffice to form the first K rows of the concatenation.
         # Ranks hold equal batch sizes under DDP; the size is checked so a mismatch fails loudly.
         world = dist.get_world_size()
-        m = torch.tensor([min(x.shape[0], self.nb_code)], device=x.device)
-        sizes = [torch.zeros_like(m) for _ in range(world)]
-        dist.all_gather(sizes, m)
-        if any(int(s) != int(m) for s in sizes):
-            raise RuntimeError(f"quantizer: ranks hold different batch sizes {[int(s) for s in sizes]}")
-        head = x[: int(m)].contiguous()
+        m = min(x.shape[0], self.nb_code)
+        if not self._sizes_checked:  # once: the loop's batches keep their size (a check per step would sync)
+            sizes = [torch.zeros(1, dtype=torch.long, device=x.device) for _ in range(world)]
+            dist.all_gather(sizes, torch.tensor([m], device=x.device))
+            if any(int(s) != m for s in sizes):
+                raise RuntimeError(f"quantizer: ranks hold different batch sizes {[int(s) for s in sizes]}")
+            self._sizes_checked = True
+        head = x[:m].contiguous()
         gathered = [torch.empty_like(head) for _ in range(world)]
         dist.all_gather(gathered, head)
         out = _tile(torch.cat(gathered), self.nb_code)[: self.nb_code].contiguous()
@@ -141,8 +151,10 @@ class QuantizeEMAReset(nn.Module):
         if d != self.code_dim:
             raise ValueError(f"quantizer: expected {self.code_dim} channels, got {d}")
         flat = x.permute(0, 2, 1).reshape(-1, d)
-        if self.training and not bool(self.initialised):
-            self._init_codebook(flat.detach())
+        if self.training and not self._initialised_seen:
+            if not bool(self.initialised):
+                self._init_codebook(flat.detach())
+            self._initialised_seen = True
         idx = self.quantize(flat)
         x_q = self.dequantize(idx)  # codes as they were before this batch's update, as the reference
         # Statistics are summed over ranks only in training: evaluation may run on one rank alone.
