@@ -7,7 +7,7 @@ import torch
 from vq_helpers import tiny_config
 
 from mdd_core.data.humanml3d import HumanML3DFolder
-from mdd_core.errors import DatasetError
+from mdd_core.errors import CheckpointError, DatasetError
 from mdd_core.training.logging import read_metrics
 from mdd_core.vq import train
 from mdd_core.vq.model import VQVAE
@@ -90,3 +90,15 @@ def test_errors_name_the_input(synthetic_dataset, tmp_path):
     tiny_config(input_dim=251).save(tmp_path / "kit.json")
     with pytest.raises(ValueError, match="input_dim 251"):
         train.run(_args(synthetic_dataset, tmp_path / "r", tmp_path, "--config", str(tmp_path / "kit.json")))
+
+
+def test_train_vq_gpu_options_on_cpu_and_the_resume_check(synthetic_dataset, tmp_path, capsys):
+    fast = ("--steps", "10", "--val-every", "0", "--precision", "bf16", "--workers", "1")
+    assert train.run(_args(synthetic_dataset, tmp_path / "run", tmp_path, *fast, "--stop-after", "5")) == 0
+    rows = [r for r in read_metrics(tmp_path / "run" / "metrics.jsonl") if "loss" in r]
+    assert [(r["batch"], r["world_size"], r["rank_batch"]) for r in rows] == [(8, 1, 8)]
+    with pytest.raises(CheckpointError, match="batch_size 8 -> 4"):
+        train.run(_args(synthetic_dataset, tmp_path / "run", tmp_path, *fast, "--resume", "--batch-size", "4"))
+    assert train.run(_args(synthetic_dataset, tmp_path / "run", tmp_path, *fast, "--resume", "--batch-size", "4",
+                           "--allow-changes")) == 0
+    assert "10 steps done" in capsys.readouterr().out
