@@ -274,6 +274,9 @@ class TokenBatch:
     def to(self, device: torch.device | str) -> TokenBatch:
         return TokenBatch(*(getattr(self, f.name).to(device) for f in dataclasses.fields(self)))
 
+    def pin_memory(self) -> TokenBatch:  # called by a DataLoader with pin_memory=True
+        return TokenBatch(*(getattr(self, f.name).pin_memory() for f in dataclasses.fields(self)))
+
 
 def collate(tokens: Sequence[torch.Tensor], texts: Sequence[torch.Tensor], drop: Sequence[bool],
             source: Sequence[int], pad_id: int) -> TokenBatch:

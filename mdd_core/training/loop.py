@@ -91,8 +91,11 @@ class LoopConfig(ConfigBase):
 
 
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
-# What a resumed run must share with the one it continues (LoopConfig fields; world size apart).
-RUN_DEFINING = ("batch_size", "total_steps", "schedule", "lr", "warmup_steps", "milestones", "gamma", "min_lr")
+# What a resumed run must share with the one it continues (LoopConfig fields; world size apart): the
+# batch and the learning-rate curve. --steps may grow or shrink where the curve does not depend on it
+# (the "step" and "constant" schedules: a longer run continues the same curve).
+RUN_DEFINING = ("batch_size", "schedule", "lr", "warmup_steps")
+CURVE_DEFINING = {"step": ("milestones", "gamma"), "cosine": ("total_steps", "min_lr"), "constant": ()}
 
 
 @dataclasses.dataclass
@@ -209,12 +212,16 @@ def _map_tensors(obj: Any, fn: Callable[[torch.Tensor], torch.Tensor]) -> Any:
 
 
 def _to_device(batch: Any, device: torch.device, non_blocking: bool) -> Any:
-    """Tensors (also inside tuples, lists, dicts) and objects with a ``.to(device)`` onto ``device``."""
+    """Tensors and objects with a ``.to(device)`` (also inside tuples, lists, dicts) onto ``device``."""
     if torch.is_tensor(batch):
         return batch.to(device, non_blocking=non_blocking)
-    if isinstance(batch, list | tuple | dict):
-        return _map_tensors(batch, lambda t: t.to(device, non_blocking=non_blocking))
-    if hasattr(batch, "to") and callable(batch.to):
+    if isinstance(batch, tuple) and hasattr(batch, "_fields"):
+        return type(batch)(*(_to_device(b, device, non_blocking) for b in batch))
+    if isinstance(batch, list | tuple):
+        return type(batch)(_to_device(b, device, non_blocking) for b in batch)
+    if isinstance(batch, dict):
+        return {k: _to_device(v, device, non_blocking) for k, v in batch.items()}
+    if callable(getattr(batch, "to", None)):
         return batch.to(device)
     return batch
 
@@ -253,7 +260,8 @@ def _worker_init(worker_id: int) -> None:
 def _check_resumable(meta: dict, config: LoopConfig, info: DistInfo, folder: Path) -> None:
     old = meta.get("loop_config", {})
     new = config.to_dict()
-    known = [k for k in RUN_DEFINING if k in old and not (k == "batch_size" and old[k] == 0)]  # 0: not recorded
+    fields = RUN_DEFINING + CURVE_DEFINING.get(old.get("schedule", config.schedule), ())
+    known = [k for k in fields if k in old and not (k == "batch_size" and old[k] == 0)]  # 0: not recorded
     changed = [f"{k} {old[k]} -> {new[k]}" for k in known if old[k] != new[k]]
     if meta.get("world_size") is not None and meta["world_size"] != info.world_size:
         changed.append(f"world size {meta['world_size']} -> {info.world_size}")

@@ -114,20 +114,22 @@ def test_non_finite_loss_is_caught_at_the_next_log_step_before_any_checkpoint(tm
 
 
 @pytest.mark.parametrize(("change", "message"), [({"batch_size": 16}, "batch_size 8 -> 16"),
-                                                 ({"total_steps": 20}, "total_steps 12 -> 20"),
-                                                 ({"milestones": (7,)}, "milestones")])
+                                                 ({"milestones": (7,)}, "milestones"),
+                                                 ({"lr": 2e-3}, "lr 0.001 -> 0.002"),
+                                                 ({"schedule": "cosine", "total_steps": 20}, "total_steps 12 -> 20")])
 def test_resume_refuses_another_batch_or_schedule_unless_allowed(tmp_path, change, message):
-    _run(tmp_path, stop_after=4)
-    cfg = {**loop_config(batch_size=8).to_dict(), **change}
+    first = {"schedule": "cosine"} if change.get("schedule") == "cosine" else {}
+    _run(tmp_path, stop_after=4, **first)
+    cfg = {**loop_config(batch_size=8, **first).to_dict(), **change}
     with pytest.raises(CheckpointError, match=message):
         fit(tiny_vq(), make_loss_fn(), batch_fn(), LoopConfig.from_dict(cfg), tmp_path, resume=True)
     result = fit(tiny_vq(), make_loss_fn(), batch_fn(), LoopConfig.from_dict(cfg), tmp_path, resume=True,
                  allow_changes=True)
     assert result.step == cfg["total_steps"]
-    # what may change freely: precision, workers, logging
+    # what may change freely: precision, workers, logging; the length of a run whose lr curve ignores it
     _run(tmp_path / "other", stop_after=4)
-    _, r = _run(tmp_path / "other", resume=True, precision="bf16", log_every=3)
-    assert r.step == 12
+    _, r = _run(tmp_path / "other", resume=True, precision="bf16", log_every=3, total_steps=16)
+    assert r.step == 16
 
 
 def _free_port() -> int:
