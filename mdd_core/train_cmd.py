@@ -36,6 +36,7 @@ from torch import nn
 
 from mdd_core.config import ConfigBase
 from mdd_core.diffusion.data import (
+    SPAN_RULES,
     CaptionCache,
     MixedTokenData,
     Source,
@@ -55,6 +56,7 @@ from mdd_core.text.hsa import HSAConfig, HSAHead, HSATextEncoder
 from mdd_core.training import checkpoint as ckpt
 from mdd_core.training import ddp
 from mdd_core.training.loop import FitResult, LoopConfig, fit
+from mdd_core.training.options import add_loop_arguments, loop_options
 from mdd_core.vq.model import VQVAE
 from mdd_core.vq.tokenize import weights_hash
 
@@ -116,6 +118,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weight-decay", type=float, default=4.5e-2)
     p.add_argument("--grad-clip", type=float, default=0.5)
     p.add_argument("--ema-decay", type=float, default=0.0, help="EMA of the weights, used for sampling (0 = off)")
+    p.add_argument("--spans", choices=SPAN_RULES, default="t2m-gpt",
+                   help="sub-span captions: t2m-gpt keeps every non-empty span (T2M-GPT's token training); "
+                        "min-length drops spans shorter than the shortest clip (10 tokens on SMPL-22)")
     p.add_argument("--token-aug", action="store_true", help="drop one token at head or tail with prob 1/3 (DEV)")
     p.add_argument("--val-every", type=int, default=1000)
     p.add_argument("--val-items", type=int, default=256, help="val items per validation (in order)")
@@ -129,6 +134,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stop-after", type=int, default=None, help="checkpoint and stop at this step (sessions)")
     p.add_argument("--device", default=None, help="cpu, cuda (default: cuda:LOCAL_RANK if available)")
     p.add_argument("--no-progress", action="store_true")
+    add_loop_arguments(p)
 
 
 def _denoiser_config(spec: str, num_codes: int, condition_dim: int) -> DenoiserConfig:
@@ -175,7 +181,7 @@ class Trainer:
     seed: int
 
     def get_batch(self, step: int) -> TokenBatch:
-        return self.data.batch(step).shard(self.info.rank, self.info.world_size).to(self.info.device)
+        return self.data.batch(step, self.info.rank, self.info.world_size)  # on CPU: the loop moves it
 
     def loss_fn(self, model: nn.Module, batch: TokenBatch) -> tuple[torch.Tensor, dict[str, Any]]:
         schedule, device = self.schedule, batch.tokens.device
@@ -229,10 +235,10 @@ class Trainer:
         return metrics
 
     def fit(self, out: Path, *, resume: bool = False, stop_after: int | None = None,
-            resume_intact: bool = False) -> FitResult:
+            resume_intact: bool = False, allow_changes: bool = False) -> FitResult:
         return fit(self.module, self.loss_fn, self.get_batch, self.loop, out, info=self.info,
                    validate=self.validate if self.val_batches else None, resume=resume, stop_after=stop_after,
-                   resume_intact=resume_intact)
+                   resume_intact=resume_intact, allow_changes=allow_changes)
 
     def pipeline(self, weights: dict[str, torch.Tensor] | None = None) -> MDDPipeline:
         """The pipeline of the current (or the given, e.g. EMA) weights."""
@@ -261,7 +267,8 @@ def prepare(args: argparse.Namespace, info: ddp.DistInfo | None = None, *,
     vq = VQVAE.from_pretrained(args.vq)
     specs = [parse_source(s) for s in args.source]
     fpt = vq.config.frames_per_token
-    sources = load_sources(specs, fpt, vq_config=vq.config, vq_weights_sha256=weights_hash(vq))
+    sources = load_sources(specs, fpt, vq_config=vq.config, vq_weights_sha256=weights_hash(vq),
+                           spans=getattr(args, "spans", "t2m-gpt"))
     kinds = {(s.info.skeleton, float(s.info.fps)) for s in sources}
     if len(kinds) != 1:
         raise ValueError(f"--source: all datasets must share one skeleton and fps, got {sorted(kinds)}")
@@ -275,6 +282,7 @@ def prepare(args: argparse.Namespace, info: ddp.DistInfo | None = None, *,
     captions = all_captions(sources)
     key = caption_cache_key(text_config.to_dict(), captions)
     cache_path = Path(args.out) / TEXT_CACHE_NAME
+    ddp.check_shared_folder(args.out, info)  # rank 0 writes the cache there: several nodes need a shared --out
     cache = CaptionCache.load(cache_path, key) if info.is_main else None
     if info.is_main and cache is None:  # the main process builds it; the others read it after the barrier
         encoder = encoder or HSATextEncoder(text_config)
@@ -305,7 +313,7 @@ def prepare(args: argparse.Namespace, info: ddp.DistInfo | None = None, *,
                       schedule="step", warmup_steps=args.warmup, milestones=tuple(args.milestones), gamma=args.gamma,
                       grad_clip=args.grad_clip, ema_decay=args.ema_decay, log_every=args.log_every,
                       val_every=args.val_every if val_batches else 0, ckpt_every=args.ckpt_every, seed=args.seed,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, batch_size=args.batch_size, **loop_options(args))
     return Trainer(module, schedule, data, sources, text_config, encoder, vq, loop, info, val_batches, args.seed)
 
 
@@ -321,12 +329,14 @@ def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
     trainer = prepare(args, info)
     if info.is_main:
         for s in trainer.sources:
+            print(f"train: {s.name}: {len(s.train)} train items; sub-span captions ({args.spans} rule): "
+                  f"{s.spans_kept} kept, {s.spans_dropped} dropped")
             if not s.info.commercial_use:
                 print(f"train: note: dataset {s.info.name!r} ({s.info.licence}) does not allow commercial use; "
                       "the model's model_index.json records it")
     out = Path(args.out)
     result = trainer.fit(out, resume=args.resume or args.resume_intact, stop_after=args.stop_after,
-                         resume_intact=args.resume_intact)
+                         resume_intact=args.resume_intact, allow_changes=args.allow_changes)
     if not info.is_main:
         return 0
     summary = ", ".join(f"{k} {v:.4g}" for k, v in sorted(result.metrics.items()))
