@@ -12,7 +12,9 @@ The recipe (also in the README, with the statistics of the build):
 3. **Windows.** Where HumanML3D cut clips from a trial (``humanml3d_cmu/clips.tsv``), those
    exact 20 fps ranges are the windows (capped at 196 frames), so that HumanML3D's captions
    apply; otherwise the fewest consecutive windows of at most 196 frames, of nearly equal
-   length (no frame lost; takes shorter than 40 frames give none).
+   length (no frame lost; takes shorter than 40 frames give none). A partial AMC file (frames
+   cut at the start, numbered e.g. 120..482) is placed at its own frame numbers, and a clip
+   that starts before its first frame is skipped.
 4. **Captions**, best first, each tagged with its origin in ``captions.tsv``:
    HumanML3D's human captions for that clip (``humanml3d``), KIT-ML's caption of the take
    when the window covers most of it (``kitml``), CMU's trial description as a sentence
@@ -95,8 +97,11 @@ def discover_takes(root: Path) -> dict[str, Take]:
     return dict(sorted(takes.items()))
 
 
-def load_take_joints(take: Take, fps_table: dict[str, float]) -> tuple[np.ndarray, str, Path, float]:
-    """SMPL-22 joints at 20 fps for one take, trying forms in order of preference."""
+def load_take_joints(take: Take, fps_table: dict[str, float]) -> tuple[np.ndarray, str, Path, float, int]:
+    """SMPL-22 joints at 20 fps for one take, trying forms in order of preference.
+
+    Returns (joints, form, path, native fps, start frame): ``joints[0]`` is 20 fps frame
+    ``start frame`` of the whole take (non-zero for an AMC file cut at the start)."""
     from mdd_core.mocap import import_file  # the importers find the ASF beside an AMC themselves
 
     fps = fps_table.get(take.trial)
@@ -106,24 +111,29 @@ def load_take_joints(take: Take, fps_table: dict[str, float]) -> tuple[np.ndarra
         path = take.files[form]
         try:
             imported = import_file(path, fps=fps)
-            return imported.joints, form, path, imported.source_fps
+            return imported.joints, form, path, imported.source_fps, imported.start_frame
         except (MDDError, ValueError, OSError) as exc:
             errors.append(str(exc).splitlines()[0])
     raise DatasetError(f"trial {take.trial}: no form could be imported ({'; '.join(errors)})")
 
 
-def _windows(n_frames: int, clips: list | None) -> list[tuple[int, int, str | None]]:
+def _windows(n_frames: int, clips: list | None, first: int = 0) -> list[tuple[int, int, str | None]]:
+    """(start, end, HumanML3D id) ranges in 20 fps frames of the whole take; the joints held cover
+    frames ``first .. first + n_frames``. A clip that starts before ``first`` is skipped (its start is
+    not in the file), one that runs past the end is cut there."""
     if clips:
         out = []
         for clip in clips:
-            end = min(clip.end, n_frames, clip.start + MAX_WINDOW)
+            if clip.start < first:
+                continue
+            end = min(clip.end, first + n_frames, clip.start + MAX_WINDOW)
             if end - clip.start >= MIN_WINDOW:
                 out.append((clip.start, end, clip.humanml_id))
         if out:
             return out
     from mdd_core.mocap import window_bounds  # fewest near-equal windows, no frame lost
 
-    return [(start, end, None) for start, end in window_bounds(n_frames, MAX_WINDOW, MIN_WINDOW)]
+    return [(first + start, first + end, None) for start, end in window_bounds(n_frames, MAX_WINDOW, MIN_WINDOW)]
 
 
 def assign_splits(subject_windows: dict[str, int]) -> dict[str, str]:
@@ -218,8 +228,8 @@ def build_cmu_corpus(
             failures.append(str(exc))
 
     windows: dict[str, list] = {}
-    for trial, (joints, _form, _path, _fps) in loaded.items():
-        windows[trial] = _windows(len(joints), tables.clips.get(trial))
+    for trial, (joints, _form, _path, _fps, first) in loaded.items():
+        windows[trial] = _windows(len(joints), tables.clips.get(trial), first)
     per_subject = Counter()
     for trial, wins in windows.items():
         per_subject[takes[trial].subject] += len(wins)
@@ -238,11 +248,11 @@ def build_cmu_corpus(
     vocabulary: set[str] = set()
     frames_total = 0
     try:
-        for trial, (joints, form, path, native_fps) in tqdm(loaded.items(), desc="writing clips", unit="take"):
+        for trial, (joints, form, path, native_fps, first) in tqdm(loaded.items(), desc="writing clips", unit="take"):
             subject = takes[trial].subject
             split = splits[subject]
             for k, (start, end, humanml_id) in enumerate(windows[trial]):
-                window = joints[start:end]
+                window = joints[start - first : end - first]
                 feats = joints_to_features(window)
                 canonical = features_to_joints(feats)  # floor at 0, facing +Z: what describe_motion expects
                 captions = _tag(_captions_for_window(tables, trial, humanml_id, canonical, len(joints)))
@@ -276,7 +286,7 @@ def build_cmu_corpus(
             "captions_per_clip": round(sum(origins.values()) / max(n_clips, 1), 2),
             "captions_by_origin": dict(origins),
             "vocabulary": len(vocabulary),
-            "forms": dict(Counter(form for _, form, _, _ in loaded.values())),
+            "forms": dict(Counter(form for _, form, _, _, _ in loaded.values())),
         }
         writer.info.statistics = stats
         writer.finish(

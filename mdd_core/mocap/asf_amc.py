@@ -9,8 +9,10 @@ Conventions follow the Acclaim format as CMU uses it (see ``shared/data/README.m
   applied left to right (X first), so ``C = Rz(c) @ Ry(b) @ Rx(a)``. Motion rotations use
   the same order. A bone's world rotation is ``R_parent @ C @ M @ C^-1`` and its end point
   is ``start + length * R @ direction``.
-* AMC frames are numbered from 1; each frame lists every bone that has a ``dof``, values in
-  ``dof`` order. ``:DEGREES`` (default) or ``:RADIANS``.
+* AMC frames are numbered from 1 and consecutive; each frame lists every bone that has a ``dof``,
+  values in ``dof`` order. ``:DEGREES`` (default) or ``:RADIANS``. A partial take (frames cut at
+  the start, e.g. 120..482) keeps its original numbers: :attr:`AMCMotion.first_frame` says where
+  it starts, so that clip ranges counted from the full take's frame 1 stay aligned.
 
 Positions are produced per bone at its *start* (the joint it rotates about), named by the
 bone, plus ``<bone>_end`` for bones without children; the root is ``root``. So ``lfemur`` is
@@ -19,6 +21,7 @@ the hip joint, ``ltibia`` the knee, like BVH joints named after the bone they mo
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -115,7 +118,8 @@ class AMCMotion:
 
     Attributes:
         path: the file it was read from.
-        frame_numbers: (T,) frame numbers as written (1, 2, ...).
+        frame_numbers: (T,) frame numbers as written: consecutive, from 1 for a whole take, from a
+            later number for a take cut at the start.
         values: bone name -> (T, len(dof)) values in ``dof`` order (root: ``root_order``),
             angles in degrees (converted if the file says ``:RADIANS``).
     """
@@ -127,6 +131,18 @@ class AMCMotion:
     @property
     def num_frames(self) -> int:
         return int(self.frame_numbers.shape[0])
+
+    @property
+    def first_frame(self) -> int:
+        """0-based index of the first frame in the whole take (AMC frame number - 1; 0 for a whole take)."""
+        return int(self.frame_numbers[0]) - 1
+
+
+_FRAME_NUMBER_RE = re.compile(r"[0-9]+")  # ASCII digits only: str.isdigit() accepts '²', which int() refuses
+
+
+def _is_frame_number(words: list[str]) -> bool:
+    return len(words) == 1 and _FRAME_NUMBER_RE.fullmatch(words[0].lstrip("-")) is not None
 
 
 def _floats(path: str, words: list[str], count: int, what: str, line: int) -> np.ndarray:
@@ -296,7 +312,7 @@ def read_amc(path: str | Path, skeleton: ASFSkeleton) -> AMCMotion:
     """Parse an AMC file (plain or ``.xz``) against its skeleton.
 
     Raises:
-        MotionFormatError: no frames, frames not numbered 1, 2, 3, ..., a bone missing from a
+        MotionFormatError: no frames, frames not numbered n, n+1, n+2, ... (n >= 1), a bone missing from a
             frame or given twice, a bone the skeleton lacks or that has no dof, a wrong number
             of values, NaN/inf; the message names the file and the line.
     """
@@ -359,7 +375,7 @@ def _parse_amc_fast(path: str, skeleton: ASFSkeleton, body: list[tuple[int, str]
     layout: list[tuple[str, int]] = []
     for _, line in body[1:]:
         words = line.split()
-        if len(words) == 1 and words[0].isdigit():
+        if _is_frame_number(words):
             break
         count = _dof_count(skeleton, words[0])
         if count is None or len(words) != 1 + count:
@@ -387,7 +403,9 @@ def _parse_amc_fast(path: str, skeleton: ASFSkeleton, body: list[tuple[int, str]
         values = table[:, value_cols].astype(np.float64)
     except ValueError:
         return None
-    if not np.array_equal(numbers, np.arange(1, frames + 1)) or not np.isfinite(values).all():
+    if not (numbers[0] >= 1 and np.array_equal(numbers, np.arange(numbers[0], numbers[0] + frames))):
+        return None
+    if not np.isfinite(values).all():
         return None
     out: dict[str, np.ndarray] = {"__frames__": numbers}
     start = 0
@@ -403,11 +421,15 @@ def _parse_amc_slow(path: str, skeleton: ASFSkeleton, body: list[tuple[int, str]
     numbers: list[int] = []
     for i, line in body:
         words = line.split()
-        if len(words) == 1 and words[0].lstrip("-").isdigit():
+        if _is_frame_number(words):
             number = int(words[0])
-            expected = len(numbers) + 1
+            if not numbers and number < 1:
+                raise MotionFormatError(path, f"frame number {number}, expected 1 or more (AMC counts from 1)", i + 1)
+            expected = numbers[-1] + 1 if numbers else number
             if number != expected:
-                raise MotionFormatError(path, f"frame number {number}, expected {expected} (AMC counts from 1)", i + 1)
+                raise MotionFormatError(
+                    path, f"frame number {number}, expected {expected} (AMC frames are consecutive)", i + 1
+                )
             numbers.append(number)
             frames.append({})
             continue
@@ -432,7 +454,7 @@ def _parse_amc_slow(path: str, skeleton: ASFSkeleton, body: list[tuple[int, str]
     for k, frame in enumerate(frames):
         missing = [b for b in needed if b not in frame]
         if missing:
-            problem = f"frame {k + 1} lacks bone(s) {', '.join(missing)}"
+            problem = f"frame {numbers[k]} lacks bone(s) {', '.join(missing)}"
             if k == len(frames) - 1:
                 problem = "truncated: " + problem
             raise MotionFormatError(path, problem, line_of_frame[k])
@@ -440,7 +462,7 @@ def _parse_amc_slow(path: str, skeleton: ASFSkeleton, body: list[tuple[int, str]
 
 
 def _frame_lines(body: list[tuple[int, str]]) -> list[int]:
-    return [i + 1 for i, line in body if len(line.split()) == 1 and line.split()[0].lstrip("-").isdigit()]
+    return [i + 1 for i, line in body if _is_frame_number(line.split())]
 
 
 def amc_world_positions(skeleton: ASFSkeleton, motion: AMCMotion) -> np.ndarray:

@@ -58,6 +58,8 @@ class SourceMotion:
         rig: the rig preset used.
         unit_m: metres per file unit; ``unit_source`` is ``asf``, ``preset`` or ``height``.
         dropped_tpose: whether frame 0 was removed as an added T-pose.
+        first_frame: 0-based index of ``positions[0]`` in the whole take at ``fps`` (a partial
+            AMC file numbered from 120 starts at 119; 0 otherwise).
     """
 
     path: str
@@ -69,6 +71,7 @@ class SourceMotion:
     unit_m: float
     unit_source: str
     dropped_tpose: bool
+    first_frame: int = 0
 
     @property
     def num_frames(self) -> int:
@@ -128,6 +131,7 @@ def load_motion(
     """
     path = Path(path)
     suffix = format_suffix(path)
+    first_frame = 0
     if suffix == ".bvh":
         data = read_bvh(path)
         preset = _preset(path, data.names, rig)
@@ -141,7 +145,9 @@ def load_motion(
             skeleton = find_asf(path)
         if not isinstance(skeleton, ASFSkeleton):
             skeleton = read_asf(skeleton)
-        raw = amc_world_positions(skeleton, read_amc(path, skeleton))
+        amc = read_amc(path, skeleton)
+        first_frame = amc.first_frame
+        raw = amc_world_positions(skeleton, amc)
         names = skeleton.point_names()
         preset = _preset(path, names, rig)
         header_fps = None
@@ -172,6 +178,7 @@ def load_motion(
         unit_m=unit_m,
         unit_source=unit_source,
         dropped_tpose=drop,
+        first_frame=first_frame,
     )
 
 
@@ -238,8 +245,10 @@ def to_smpl22(motion: SourceMotion, rig: str | RigPreset | None = None) -> np.nd
         raise MotionFormatError(motion.path, str(exc)) from None
 
 
-def resample(joints: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS, mode: str = "auto") -> np.ndarray:
-    """Resample (T, ...) frames from ``src_fps`` to ``dst_fps``.
+def resample(
+    joints: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS, mode: str = "auto", offset: float = 0.0
+) -> np.ndarray:
+    """Resample (T, ...) frames from ``src_fps`` to ``dst_fps``, starting ``offset`` source frames in.
 
     Modes:
         ``stride``: keep frames 0, s, 2s, ... with ``s = src_fps / dst_fps``, which must be a
@@ -258,18 +267,32 @@ def resample(joints: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS, mo
     if mode == "stride":
         if not whole:
             raise ValueError(f"mode='stride': {src_fps:g} fps is not a whole multiple of {dst_fps:g} fps; use 'linear'")
-        return joints[:: int(round(ratio))].copy()
+        if offset != round(offset):
+            raise ValueError(f"mode='stride': offset {offset!r} is not a whole number of frames")
+        return joints[int(round(offset)) :: int(round(ratio))].copy()
     if mode != "linear":
         raise ValueError(f"mode={mode!r}: expected 'auto', 'stride' or 'linear'")
     n = joints.shape[0]
-    if n == 0:
-        return joints.copy()
-    count = int(math.floor((n - 1) / ratio + 1e-9)) + 1
-    t = np.arange(count) * ratio
+    if n <= offset:
+        return joints[:0].copy()
+    count = int(math.floor((n - 1 - offset) / ratio + 1e-9)) + 1
+    t = offset + np.arange(count) * ratio
     lo = np.minimum(np.floor(t).astype(np.int64), n - 1)
     hi = np.minimum(lo + 1, n - 1)
     w = (t - lo).reshape((-1,) + (1,) * (joints.ndim - 1))
     return joints[lo] * (1.0 - w) + joints[hi] * w
+
+
+def grid_alignment(first_frame: int, src_fps: float, dst_fps: float = TARGET_FPS) -> tuple[float, int]:
+    """Where a take that starts at source frame ``first_frame`` meets the ``dst_fps`` grid of the whole take.
+
+    Returns (offset, start): the first kept sample is ``offset`` source frames into the file and
+    is frame ``start`` of the whole take at ``dst_fps``. For a whole take both are 0; for an AMC
+    file cut to frames 120..482 at 120 fps, (1.0, 20): frame 121 is the 20th sample of a stride of 6.
+    """
+    ratio = src_fps / dst_fps
+    start = math.ceil(first_frame / ratio - 1e-9)
+    return max(0.0, start * ratio - first_frame), start
 
 
 def window_bounds(
@@ -324,6 +347,8 @@ class ImportedMotion:
         joints: (T, 22, 3) SMPL-22 joints of the whole take at 20 fps, metres, Y up.
         windows: (start, end) ranges of ``joints`` (end exclusive), see :func:`window_bounds`.
         source_fps, fps_source, rig, unit_source: as in :class:`SourceMotion`.
+        start_frame: the 20 fps frame of the whole take that ``joints[0]`` is (non-zero for a
+            partial AMC take), so that clip ranges of the whole take can be placed on ``joints``.
     """
 
     path: str
@@ -334,6 +359,7 @@ class ImportedMotion:
     fps_source: str
     rig: str
     unit_source: str
+    start_frame: int = 0
 
     def window_joints(self) -> list[np.ndarray]:
         return [self.joints[s:e] for s, e in self.windows]
@@ -352,7 +378,8 @@ def import_file(
 ) -> ImportedMotion:
     """Load, map to SMPL-22, resample to 20 fps and window one file. Raises ``MotionFormatError``."""
     motion = load_motion(path, fps=fps, rig=rig, fps_table=fps_table)
-    joints = resample(to_smpl22(motion), motion.fps, TARGET_FPS, mode).astype(np.float32)
+    offset, start_frame = grid_alignment(motion.first_frame, motion.fps, TARGET_FPS)
+    joints = resample(to_smpl22(motion), motion.fps, TARGET_FPS, mode, offset).astype(np.float32)
     return ImportedMotion(
         path=motion.path,
         trial=trial_id(path) or base_name(path),
@@ -362,6 +389,7 @@ def import_file(
         fps_source=motion.fps_source,
         rig=motion.rig.name,
         unit_source=motion.unit_source,
+        start_frame=start_frame,
     )
 
 

@@ -1,4 +1,4 @@
-"""Every file of the shared CMU and Bandai Namco data imports, except the known failures (slow: ~20 s)."""
+"""Every file of the shared CMU and Bandai Namco data imports (slow: ~75 s)."""
 
 from __future__ import annotations
 
@@ -18,24 +18,22 @@ needs_data = pytest.mark.skipif(not (SHARED / "cmu").is_dir(), reason=f"shared m
 @needs_data
 def test_whole_shared_corpus_imports() -> None:
     report = check_folders([SHARED / "cmu", SHARED / "bandai_namco"])
-    # CMU's 35.asf is in no available source: its 9 AMC trials cannot be read, and nothing else fails.
-    expected = [
-        f"{SHARED / 'cmu' / 'asf_amc' / '35' / f'35_{t}.amc.xz'}: no skeleton: 35.asf not found next to it"
-        for t in range(18, 27)
-    ]
-    assert report.failures == expected
+    # All 362 CMU trials, the 17 partial AMC takes (numbered from e.g. 120) included.
+    assert report.failures == []
     rigs = Counter(r.rig for r in report.results)
     # testdata/ repeats 02_03 (AMC, MB, Daz), 93_06, 131_01 (AMC, Max)
     assert rigs == {
-        "cmu_asf": 223 + 3,
-        "cmu_daz": 56 + 1,
+        "cmu_asf": 289 + 3,
+        "cmu_daz": 91 + 1,
         "cmu_amc2bvh": 2,
         "cmu_max": 3 + 1,
-        "cmu_mb": 3 + 1,
+        "cmu_mb": 14 + 1,
         "bandai_namco": 45,
     }
+    partial = {r.trial: r.start_frame for r in report.results if r.start_frame}
+    assert partial["32_01"] == 20 and partial["35_13"] > 0 and len(partial) == 15  # the 2 others are cut at the end only
     rates = Counter((r.source_fps, r.fps_source) for r in report.results if r.rig != "bandai_namco")
-    assert rates == {(120.0, "table"): 291, (60.0, "table"): 2}  # 93_06, twice
+    assert rates == {(120.0, "table"): 375, (60.0, "table"): 30}  # salsa 60/61, 93_06 twice
 
 
 @needs_data
