@@ -31,7 +31,8 @@ def test_whole_shared_corpus_imports() -> None:
         "bandai_namco": 45,
     }
     partial = {r.trial: r.start_frame for r in report.results if r.start_frame}
-    assert partial["32_01"] == 20 and partial["35_13"] > 0 and len(partial) == 15  # the 2 others are cut at the end only
+    # 15 of the 17 partial takes are cut at the start; 35_08 and 35_33 only at the end
+    assert partial["32_01"] == 20 and partial["35_13"] > 0 and len(partial) == 15
     rates = Counter((r.source_fps, r.fps_source) for r in report.results if r.rig != "bandai_namco")
     assert rates == {(120.0, "table"): 375, (60.0, "table"): 30}  # salsa 60/61, 93_06 twice
 

@@ -152,9 +152,8 @@ def test_amc_bad_frame_numbering(tmp_path: Path) -> None:
     _copy_asf(tmp_path)
     lines = _amc_lines()
     lines[_frame_line(lines, 3)] = "5"
-    _expect(
-        _write(tmp_path, "02_03.amc", "\n".join(lines)), r"frame number 5, expected 3 \(AMC frames are consecutive\)", line=True
-    )
+    message = r"frame number 5, expected 3 \(AMC frames are consecutive\)"
+    _expect(_write(tmp_path, "02_03.amc", "\n".join(lines)), message, line=True)
     lines = _amc_lines()
     lines[_frame_line(lines, 1)] = "0"
     _expect(_write(tmp_path, "02_03.amc", "\n".join(lines)), r"frame number 0, expected 1 or more", line=True)

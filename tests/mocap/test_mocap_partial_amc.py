@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mdd_core.data.corpus import _windows
 from mdd_core.data.cmu_tables import HumanML3DClip
+from mdd_core.data.corpus import _windows
 from mdd_core.errors import MotionFormatError
 from mdd_core.mocap.asf_amc import read_amc, read_asf
 from mdd_core.mocap.convert import grid_alignment, import_file, resample
