@@ -14,10 +14,15 @@ class MDDError(Exception):
 class MotionFormatError(MDDError, ValueError):
     """A motion file (BVH, ASF/AMC, npy) is malformed or unsupported.
 
-    The message always starts with the file's path; ``line`` is 1-based when known.
+    The message always starts with the file's path; ``line`` is 1-based when known. The problem
+    is cut to ``MAX_PROBLEM`` characters: it may echo a token of the file, which can be megabytes.
     """
 
+    MAX_PROBLEM = 300
+
     def __init__(self, path: str, problem: str, line: int | None = None) -> None:
+        if len(problem) > self.MAX_PROBLEM:
+            problem = problem[: self.MAX_PROBLEM - 3] + "..."
         self.path = str(path)
         self.problem = problem
         self.line = line

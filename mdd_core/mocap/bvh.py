@@ -31,6 +31,7 @@ POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
 _FRAMES_RE = re.compile(r"^\s*Frames\s*:\s*(\S*)\s*$")
 _FRAME_TIME_RE = re.compile(r"^\s*Frame\s+Time\s*:\s*(\S*)\s*$")
+_COUNT_RE = re.compile(r"[0-9]+")  # ASCII digits: str.isdigit() accepts '²', which int() refuses
 
 
 @dataclass
@@ -72,8 +73,10 @@ class BVHData:
         Headers store few digits (``.0083333`` s is 120.0005 fps). CMU BVH headers say 120
         even for 60 fps takes; see :mod:`mdd_core.mocap.fps`.
         """
-        rate = 1.0 / self.frame_time
-        return float(round(rate)) if abs(rate - round(rate)) < 0.01 else rate
+        rate = 1.0 / self.frame_time  # inf for a frame time of 1e-320: the caller checks the range
+        if np.isfinite(rate) and round(rate) >= 1 and abs(rate - round(rate)) < 0.01:
+            return float(round(rate))
+        return rate
 
     @property
     def channel_starts(self) -> np.ndarray:
@@ -150,18 +153,21 @@ def parse_bvh_text(text: str, path: str = "<string>") -> BVHData:
     offsets: list[list[float]] = []
     channels: list[tuple[str, ...]] = []
     end_sites: list[bool] = []
+    index_of: dict[str, int] = {}
 
-    def parse_joint(parent: int, is_end: bool) -> None:
+    def open_joint(parent: int, is_end: bool) -> int:
+        """Read a joint's name, ``{``, OFFSET and CHANNELS; return its index."""
         if is_end:
             name = f"{names[parent]}_end"
         else:
             name, name_line = tokens.next("a joint name")
             if name == "{":
                 raise MotionFormatError(path, "joint without a name", name_line)
-            if name in names:
+            if name in index_of:
                 raise MotionFormatError(path, f"joint name {name!r} appears twice", name_line)
         index = len(names)
         names.append(name)
+        index_of[name] = index
         parents.append(parent)
         end_sites.append(is_end)
         tokens.expect("{")
@@ -171,8 +177,10 @@ def parse_bvh_text(text: str, path: str = "<string>") -> BVHData:
         if not is_end and tokens.peek() == "CHANNELS":
             tokens.next("'CHANNELS'")
             count_tok, count_line = tokens.next("a channel count")
-            if not count_tok.isdigit():
-                raise MotionFormatError(path, f"channel count of {name!r}: {count_tok!r} is not a count", count_line)
+            if not _COUNT_RE.fullmatch(count_tok) or int(count_tok) > 6:
+                raise MotionFormatError(
+                    path, f"channel count of {name!r}: {count_tok!r} is not a count of 0 to 6", count_line
+                )
             chans = []
             for _ in range(int(count_tok)):
                 chan, chan_line = tokens.next(f"a channel name of {name!r}")
@@ -182,29 +190,34 @@ def parse_bvh_text(text: str, path: str = "<string>") -> BVHData:
                     raise MotionFormatError(path, f"channel {chan!r} repeated on joint {name!r}", chan_line)
                 chans.append(chan)
             channels[index] = tuple(chans)
-        while True:
-            tok, tok_line = tokens.next(f"'}}' closing joint {name!r}")
-            if tok == "}":
-                return
-            if is_end:
-                raise MotionFormatError(
-                    path, f"expected '}}' closing the End Site of {names[parent]!r}, found {tok!r}", tok_line
-                )
-            if tok == "JOINT":
-                parse_joint(index, False)
-            elif tok == "End":
-                tokens.expect("Site")
-                parse_joint(index, True)
-            else:
-                raise MotionFormatError(
-                    path, f"expected JOINT, End Site or '}}' in joint {name!r}, found {tok!r}", tok_line
-                )
+        return index
 
+    # Iterative, with an explicit stack of open joints: a hierarchy thousands of joints deep
+    # must give a result or a MotionFormatError, never a RecursionError.
     while tokens.peek() is not None:
         tok, line = tokens.next("'ROOT'")
         if tok != "ROOT":
             raise MotionFormatError(path, f"expected 'ROOT', found {tok!r}", line)
-        parse_joint(-1, False)
+        stack = [open_joint(-1, False)]
+        while stack:
+            current = stack[-1]
+            name = names[current]
+            tok, tok_line = tokens.next(f"'}}' closing joint {name!r}")
+            if tok == "}":
+                stack.pop()
+            elif end_sites[current]:
+                raise MotionFormatError(
+                    path, f"expected '}}' closing the End Site of {names[parents[current]]!r}, found {tok!r}", tok_line
+                )
+            elif tok == "JOINT":
+                stack.append(open_joint(current, False))
+            elif tok == "End":
+                tokens.expect("Site")
+                stack.append(open_joint(current, True))
+            else:
+                raise MotionFormatError(
+                    path, f"expected JOINT, End Site or '}}' in joint {name!r}, found {tok!r}", tok_line
+                )
     if not names:
         raise MotionFormatError(path, "the HIERARCHY section has no ROOT joint", hierarchy_end)
     if motion_line is None:
@@ -234,7 +247,7 @@ def _parse_motion_header(path: str, lines: list[str], motion_line: int) -> tuple
     m = _FRAMES_RE.match(frames_text)
     if not m:
         raise MotionFormatError(path, f"expected 'Frames: N' after MOTION, found {frames_text.strip()!r}", i_frames + 1)
-    if not m.group(1).isdigit():
+    if not _COUNT_RE.fullmatch(m.group(1)):
         raise MotionFormatError(path, f"frame count {m.group(1)!r} is not a whole number", i_frames + 1)
     frames = int(m.group(1))
     if frames == 0:
@@ -248,6 +261,7 @@ def _parse_motion_header(path: str, lines: list[str], motion_line: int) -> tuple
         raise MotionFormatError(path, f"frame time {m.group(1)!r} is not a number", i_time + 1) from None
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise MotionFormatError(path, f"frame time {m.group(1)!r} is not a positive number", i_time + 1)
+
     return frames, frame_time, i_time + 1
 
 
@@ -293,40 +307,51 @@ def _parse_rows(path: str, lines: list[str], first: int, frames: int, n_channels
     return motion
 
 
-def bvh_local_transforms(data: BVHData) -> tuple[np.ndarray, np.ndarray]:
-    """Per-joint local rotations (T, J, 3, 3) and translations (T, J, 3) for every frame."""
-    frames = data.num_frames
+def bvh_local_transforms(data: BVHData, frames: slice | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-joint local rotations (T, J, 3, 3) and translations (T, J, 3) for ``frames`` (default: all)."""
+    motion = data.motion if frames is None else data.motion[frames]
+    count = motion.shape[0]
     n = len(data.names)
-    rotations = np.broadcast_to(np.eye(3), (frames, n, 3, 3)).copy()
-    translations = np.broadcast_to(data.offsets, (frames, n, 3)).copy()
+    rotations = np.broadcast_to(np.eye(3), (count, n, 3, 3)).copy()
+    translations = np.broadcast_to(data.offsets, (count, n, 3)).copy()
     for j, (start, chans) in enumerate(zip(data.channel_starts, data.channels, strict=True)):
         rot_cols, order = [], ""
         for c, name in enumerate(chans):
             if name in POSITION_CHANNELS:
-                translations[:, j, POSITION_CHANNELS.index(name)] = data.motion[:, start + c]
+                translations[:, j, POSITION_CHANNELS.index(name)] = motion[:, start + c]
             else:
                 rot_cols.append(start + c)
                 order += name[0]
         if order:
-            rotations[:, j] = euler_to_matrix(data.motion[:, rot_cols], order)
+            rotations[:, j] = euler_to_matrix(motion[:, rot_cols], order)
     return rotations, translations
+
+
+_FK_CHUNK_POINT_FRAMES = 200_000  # about 40 MB of rotations per chunk, whatever the file's size
 
 
 def bvh_world_positions(data: BVHData) -> np.ndarray:
     """World positions (T, J, 3) of every joint (End Sites included), in file units.
 
-    Vectorised over frames: one loop over the joints, numpy over time.
+    Vectorised over frames: one loop over the joints, numpy over time, in chunks of frames so
+    that memory stays bounded. Absurd values (an OFFSET of 1e308) give non-finite positions
+    here, without a warning; :func:`mdd_core.mocap.convert.check_positions` refuses them.
     """
-    local_rot, local_t = bvh_local_transforms(data)
-    frames, n = local_t.shape[:2]
-    world_rot = np.empty_like(local_rot)
-    world_pos = np.empty_like(local_t)
-    for j in range(n):
-        p = int(data.parents[j])
-        if p < 0:
-            world_rot[:, j] = local_rot[:, j]
-            world_pos[:, j] = local_t[:, j]
-        else:
-            world_rot[:, j] = world_rot[:, p] @ local_rot[:, j]
-            world_pos[:, j] = world_pos[:, p] + np.einsum("tab,tb->ta", world_rot[:, p], local_t[:, j])
+    frames, n = data.num_frames, len(data.names)
+    world_pos = np.empty((frames, n, 3))
+    step = max(1, _FK_CHUNK_POINT_FRAMES // max(n, 1))
+    with np.errstate(over="ignore", invalid="ignore"):
+        for first in range(0, frames, step):
+            chunk = slice(first, min(first + step, frames))
+            local_rot, local_t = bvh_local_transforms(data, chunk)
+            world_rot = np.empty_like(local_rot)
+            out = world_pos[chunk]
+            for j in range(n):
+                p = int(data.parents[j])
+                if p < 0:
+                    world_rot[:, j] = local_rot[:, j]
+                    out[:, j] = local_t[:, j]
+                else:
+                    world_rot[:, j] = world_rot[:, p] @ local_rot[:, j]
+                    out[:, j] = out[:, p] + np.einsum("tab,tb->ta", world_rot[:, p], local_t[:, j])
     return world_pos

@@ -40,6 +40,14 @@ HEIGHT_RANGE_M = (1.4, 2.1)
 # chain of 1.58 m (legs 0.93 m via hip and pelvis, trunk 0.65 m) for a body about 1.75 m tall.
 STATURE_PER_CHAIN = 1.1
 _UNIT_CANDIDATES_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
+SOURCE_FPS_RANGE = (1.0, 10000.0)  # a frame time of 1e-320 s or 100 s is not motion capture
+# Plausibility of the positions after forward kinematics, in metres and at the source rate.
+# Measured on the 450 shared CMU and Bandai Namco files (README, "Mocap import"): largest
+# distance of a point from the root 1.3 m, fastest root 9.5 m/s.
+MAX_COORDINATE_M = 10_000.0
+MAX_REACH_M = 3.0  # any point from the root point, any frame
+MAX_ROOT_SPEED_M_S = 60.0
+MAX_OUTPUT_FRAMES = 20 * 60 * 60 * 4  # four hours at 20 fps
 MOTION_SUFFIXES = (".bvh", ".amc")
 
 
@@ -147,7 +155,8 @@ def load_motion(
             skeleton = read_asf(skeleton)
         amc = read_amc(path, skeleton)
         first_frame = amc.first_frame
-        raw = amc_world_positions(skeleton, amc)
+        with np.errstate(over="ignore", invalid="ignore"):  # absurd lengths: refused by check_positions
+            raw = amc_world_positions(skeleton, amc)
         names = skeleton.point_names()
         preset = _preset(path, names, rig)
         header_fps = None
@@ -164,13 +173,18 @@ def load_motion(
         rate, fps_source = resolve_fps(path, fps=fps, fps_table=fps_table, header_fps=header_fps)
     except ValueError as exc:
         raise MotionFormatError(str(path), str(exc).removeprefix(f"{path}: ")) from None
+    _check_rate(path, rate, fps_source, raw.shape[0])
+    if not np.isfinite(raw[:1]).all():
+        raise MotionFormatError(str(path), "non-finite joint positions after forward kinematics (absurd OFFSET?)")
     if unit_m is None:
         unit_m, unit_source = _infer_unit(path, raw, names, preset), "height"
     else:
         _check_height(path, raw, names, preset, unit_m, unit_source)
+    positions = raw * unit_m
+    check_positions(path, positions, rate)
     return SourceMotion(
         path=str(path),
-        positions=raw * unit_m,
+        positions=positions,
         names=names,
         fps=rate,
         fps_source=fps_source,
@@ -180,6 +194,50 @@ def load_motion(
         dropped_tpose=drop,
         first_frame=first_frame,
     )
+
+
+def _check_rate(path: Path, rate: float, source: str, frames: int) -> None:
+    """Refuse frame rates that are not motion capture, and takes that would become absurdly long."""
+    lo, hi = SOURCE_FPS_RANGE
+    if not lo <= rate <= hi:
+        where = "the header's Frame Time gives" if source == "header" else f"the {source} says"
+        raise MotionFormatError(str(path), f"{where} {rate:.3g} fps, outside {lo:g}-{hi:g} fps; pass --fps")
+    out_frames = frames / rate * TARGET_FPS
+    if out_frames > MAX_OUTPUT_FRAMES:
+        raise MotionFormatError(
+            str(path),
+            f"{frames} frames at {rate:g} fps would be {out_frames:.0f} frames at {TARGET_FPS:g} fps "
+            f"(more than {MAX_OUTPUT_FRAMES}, four hours)",
+        )
+
+
+def check_positions(path: str | Path, positions: np.ndarray, fps: float) -> None:
+    """Refuse positions (T, P, 3, metres) that no body makes: non-finite, far away, stretched, or teleporting.
+
+    Point 0 is the root (parents come first in BVH and ASF). Raises ``MotionFormatError`` naming the frame.
+    """
+    finite = np.isfinite(positions).all(axis=(1, 2))
+    if not finite.all():
+        frame = int(np.argmin(finite))
+        raise MotionFormatError(str(path), f"non-finite joint positions after forward kinematics at frame {frame}")
+    far = np.abs(positions).max(axis=(1, 2))
+    if far.max() > MAX_COORDINATE_M:
+        frame = int(np.argmax(far))
+        raise MotionFormatError(str(path), f"a joint is {far[frame]:.3g} m from the origin at frame {frame}")
+    reach = np.linalg.norm(positions - positions[:, :1], axis=2).max(axis=1)
+    if reach.max() > MAX_REACH_M:
+        frame = int(np.argmax(reach))
+        raise MotionFormatError(
+            str(path), f"a joint is {reach[frame]:.3g} m from the root at frame {frame} (at most {MAX_REACH_M:g} m)"
+        )
+    if len(positions) > 1:
+        speed = np.linalg.norm(np.diff(positions[:, 0], axis=0), axis=1) * fps
+        if speed.max() > MAX_ROOT_SPEED_M_S:
+            frame = int(np.argmax(speed)) + 1
+            raise MotionFormatError(
+                str(path),
+                f"the root moves at {speed[frame - 1]:.3g} m/s at frame {frame} (at most {MAX_ROOT_SPEED_M_S:g} m/s)",
+            )
 
 
 def _preset(path: Path, names: list[str], rig: str | RigPreset | None) -> RigPreset:
@@ -439,6 +497,9 @@ def import_folder(
         except (MotionFormatError, OSError) as exc:
             failures.append(_one_line(path, exc))
             continue
+        except Exception as exc:  # a bug must not stop a folder import: reported with its type, file skipped
+            failures.append(_one_line(path, exc))
+            continue
         results.append(result)
         if out_dir is not None:
             for k, window in enumerate(result.window_joints()):
@@ -446,9 +507,10 @@ def import_folder(
     return results, failures
 
 
-def _one_line(path: Path, exc: Exception) -> str:
+def _one_line(path: Path, exc: Exception, limit: int = 400) -> str:
     text = str(exc) if isinstance(exc, MotionFormatError) else f"{path}: {exc.__class__.__name__}: {exc}"
-    return " ".join(text.split())
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _save_npy(target: Path, array: np.ndarray) -> None:
