@@ -41,12 +41,11 @@ HEIGHT_RANGE_M = (1.4, 2.1)
 STATURE_PER_CHAIN = 1.1
 _UNIT_CANDIDATES_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
 SOURCE_FPS_RANGE = (1.0, 10000.0)  # a frame time of 1e-320 s or 100 s is not motion capture
-# Plausibility of the positions after forward kinematics, in metres and at the source rate.
-# Measured on the 450 shared CMU and Bandai Namco files (README, "Mocap import"): largest
-# distance of a point from the root 1.3 m, fastest root 9.5 m/s.
+# Plausibility of the positions after forward kinematics, in metres and at the source rate; the
+# shared CMU and Bandai Namco files stay far inside (benchmarks/mocap_plausibility.py, README).
 MAX_COORDINATE_M = 10_000.0
-MAX_REACH_M = 3.0  # any point from the root point, any frame
-MAX_ROOT_SPEED_M_S = 60.0
+MAX_REACH_M = 2.5  # an SMPL-22 joint from the pelvis, any frame
+MAX_PELVIS_SPEED_M_S = 30.0  # 99th percentile over the take
 MAX_OUTPUT_FRAMES = 20 * 60 * 60 * 4  # four hours at 20 fps
 MOTION_SUFFIXES = (".bvh", ".amc")
 
@@ -181,7 +180,7 @@ def load_motion(
     else:
         _check_height(path, raw, names, preset, unit_m, unit_source)
     positions = raw * unit_m
-    check_positions(path, positions, rate)
+    check_finite(path, positions)
     return SourceMotion(
         path=str(path),
         positions=positions,
@@ -211,33 +210,39 @@ def _check_rate(path: Path, rate: float, source: str, frames: int) -> None:
         )
 
 
-def check_positions(path: str | Path, positions: np.ndarray, fps: float) -> None:
-    """Refuse positions (T, P, 3, metres) that no body makes: non-finite, far away, stretched, or teleporting.
-
-    Point 0 is the root (parents come first in BVH and ASF). Raises ``MotionFormatError`` naming the frame.
-    """
+def check_finite(path: str | Path, positions: np.ndarray) -> None:
+    """Refuse positions (T, P, 3, metres) that are non-finite or far from anything (a root at 1e300)."""
     finite = np.isfinite(positions).all(axis=(1, 2))
     if not finite.all():
         frame = int(np.argmin(finite))
-        raise MotionFormatError(str(path), f"non-finite joint positions after forward kinematics at frame {frame}")
+        raise MotionFormatError(
+            str(path), f"non-finite joint positions after forward kinematics at frame {frame} (absurd OFFSET?)"
+        )
     far = np.abs(positions).max(axis=(1, 2))
     if far.max() > MAX_COORDINATE_M:
         frame = int(np.argmax(far))
         raise MotionFormatError(str(path), f"a joint is {far[frame]:.3g} m from the origin at frame {frame}")
-    reach = np.linalg.norm(positions - positions[:, :1], axis=2).max(axis=1)
+
+
+def check_body(path: str | Path, joints: np.ndarray, fps: float) -> None:
+    """Refuse SMPL-22 joints (T, 22, 3, metres) that no body makes: stretched limbs, or a pelvis that flies.
+
+    The speed test uses the 99th percentile of the pelvis speed, so that the odd glitch frame of
+    real data (a CMU Daz take has one jump at 317 m/s) does not refuse a whole take.
+    """
+    reach = np.linalg.norm(joints - joints[:, :1], axis=2).max(axis=1)
     if reach.max() > MAX_REACH_M:
         frame = int(np.argmax(reach))
         raise MotionFormatError(
-            str(path), f"a joint is {reach[frame]:.3g} m from the root at frame {frame} (at most {MAX_REACH_M:g} m)"
+            str(path), f"a joint is {reach[frame]:.3g} m from the pelvis at frame {frame} (at most {MAX_REACH_M:g} m)"
         )
-    if len(positions) > 1:
-        speed = np.linalg.norm(np.diff(positions[:, 0], axis=0), axis=1) * fps
-        if speed.max() > MAX_ROOT_SPEED_M_S:
-            frame = int(np.argmax(speed)) + 1
+    if len(joints) > 1:
+        speed = float(np.percentile(np.linalg.norm(np.diff(joints[:, 0], axis=0), axis=1) * fps, 99))
+        if speed > MAX_PELVIS_SPEED_M_S:
             raise MotionFormatError(
-                str(path),
-                f"the root moves at {speed[frame - 1]:.3g} m/s at frame {frame} (at most {MAX_ROOT_SPEED_M_S:g} m/s)",
-            )
+                str(path), f"the pelvis moves at {speed:.3g} m/s or more in 1% of the frames "
+                f"(at most {MAX_PELVIS_SPEED_M_S:g} m/s)",
+            )  # fmt: skip
 
 
 def _preset(path: Path, names: list[str], rig: str | RigPreset | None) -> RigPreset:
@@ -437,7 +442,9 @@ def import_file(
     """Load, map to SMPL-22, resample to 20 fps and window one file. Raises ``MotionFormatError``."""
     motion = load_motion(path, fps=fps, rig=rig, fps_table=fps_table)
     offset, start_frame = grid_alignment(motion.first_frame, motion.fps, TARGET_FPS)
-    joints = resample(to_smpl22(motion), motion.fps, TARGET_FPS, mode, offset).astype(np.float32)
+    smpl = to_smpl22(motion)
+    check_body(path, smpl, motion.fps)
+    joints = resample(smpl, motion.fps, TARGET_FPS, mode, offset).astype(np.float32)
     return ImportedMotion(
         path=motion.path,
         trial=trial_id(path) or base_name(path),
