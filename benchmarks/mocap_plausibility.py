@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     speed.sort()
     p99.sort()
     print(f"{len(reach)} files ({failed} failed to load)")
-    print(f"reach from the root: median {reach[len(reach) // 2][0]:.2f} m, max {reach[-1][0]:.2f} m ({reach[-1][1]})")
+    print(f"reach from the pelvis: median {reach[len(reach) // 2][0]:.2f} m, max {reach[-1][0]:.2f} m ({reach[-1][1]})")
     print(f"fastest pelvis: median {speed[len(speed) // 2][0]:.2f} m/s, max {speed[-1][0]:.2f} m/s ({speed[-1][1]})")
     print(f"pelvis speed, 99th percentile: median {p99[len(p99) // 2][0]:.2f} m/s, max {p99[-1][0]:.2f} m/s "
           f"({p99[-1][1]})")

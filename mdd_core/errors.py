@@ -6,6 +6,10 @@ print it as one line (SPEC §14).
 
 from __future__ import annotations
 
+import re
+
+_LONG_WORD = re.compile(r"\S{61,}")
+
 
 class MDDError(Exception):
     """Base class of the project's own errors."""
@@ -18,9 +22,10 @@ class MotionFormatError(MDDError, ValueError):
     is cut to ``MAX_PROBLEM`` characters: it may echo a token of the file, which can be megabytes.
     """
 
-    MAX_PROBLEM = 300
+    MAX_PROBLEM = 400
 
     def __init__(self, path: str, problem: str, line: int | None = None) -> None:
+        problem = _LONG_WORD.sub(lambda m: m.group(0)[:57] + "...", problem)  # an echoed 10 MB token
         if len(problem) > self.MAX_PROBLEM:
             problem = problem[: self.MAX_PROBLEM - 3] + "..."
         self.path = str(path)

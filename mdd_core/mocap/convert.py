@@ -26,9 +26,11 @@ import numpy as np
 from mdd_core.config import atomic_path
 from mdd_core.errors import MotionFormatError
 from mdd_core.mocap.asf_amc import ASFSkeleton, amc_world_positions, read_amc, read_asf
-from mdd_core.mocap.bvh import BVHData, bvh_world_positions, read_bvh
+from mdd_core.mocap.axes import floor_offset, infer_up, normalise_axis, to_forward_z, to_y_up
+from mdd_core.mocap.bvh import ROTATION_CHANNELS, BVHData, bvh_world_positions, read_bvh
 from mdd_core.mocap.fps import resolve_fps, trial_id
-from mdd_core.mocap.rigs import RigPreset, UnknownRigError, detect_rig, get_rig
+from mdd_core.mocap.mapping import resolve_rig
+from mdd_core.mocap.rigs import RigPreset, UnknownRigError, get_rig
 from mdd_core.mocap.textio import base_name, format_suffix
 from mdd_core.skeleton import SMPL22_JOINT_NAMES
 
@@ -44,6 +46,7 @@ SOURCE_FPS_RANGE = (1.0, 10000.0)  # a frame time of 1e-320 s or 100 s is not mo
 # Plausibility of the positions after forward kinematics, in metres and at the source rate; the
 # shared CMU and Bandai Namco files stay far inside (benchmarks/mocap_plausibility.py, README).
 MAX_COORDINATE_M = 10_000.0
+MAX_FILE_COORDINATE = 1e12  # in file units, whatever they are (1e12 mm is a million km)
 MAX_REACH_M = 2.5  # an SMPL-22 joint from the pelvis, any frame
 MAX_PELVIS_SPEED_M_S = 30.0  # 99th percentile over the take
 MAX_OUTPUT_FRAMES = 20 * 60 * 60 * 4  # four hours at 20 fps
@@ -67,6 +70,7 @@ class SourceMotion:
         dropped_tpose: whether frame 0 was removed as an added T-pose.
         first_frame: 0-based index of ``positions[0]`` in the whole take at ``fps`` (a partial
             AMC file numbered from 120 starts at 119; 0 otherwise).
+        notes: what was found or inferred (rig and joint matches, up axis, units), one line each.
     """
 
     path: str
@@ -79,6 +83,7 @@ class SourceMotion:
     unit_source: str
     dropped_tpose: bool
     first_frame: int = 0
+    notes: list[str] = dataclasses.field(default_factory=list)
 
     @property
     def num_frames(self) -> int:
@@ -120,18 +125,32 @@ def load_motion(
     fps_table: str | Path | dict[str, float] | None = None,
     skeleton: ASFSkeleton | str | Path | None = None,
     drop_tpose: bool | None = None,
+    mapping: str | Path | dict | None = None,
+    unit: str | float | None = None,
+    up: str = "auto",
+    forward: str | None = None,
 ) -> SourceMotion:
     """Read a BVH or AMC file (plain or ``.xz``) into metres, Y up, at its true frame rate.
 
     Args:
         path: ``*.bvh`` or ``*.amc``, optionally ``.xz``-compressed.
         fps: the true frame rate; overrides the table and the header.
-        rig: a preset name or :class:`RigPreset`; None = detect it from the joint names.
+        rig: a preset name or :class:`RigPreset`, or ``"auto"`` for the name-and-hierarchy
+            matcher (:mod:`mdd_core.mocap.humanoid`); None = a preset detected from the joint
+            names, else the matcher.
         fps_table: ``fps.tsv`` path or {trial: fps}; None = look for ``fps.tsv`` in the
             folders above the file (``shared/data/cmu/fps.tsv``).
         skeleton: the ASF for an AMC file (object or path); None = ``SS.asf`` next to it.
-        drop_tpose: drop frame 0; None = as the rig preset says (CMU MotionBuilder and
-            Daz BVH: yes; 3dsMax BVH, Bandai Namco, Mixamo, AMC: no).
+        drop_tpose: drop frame 0; None = when the rig preset says frame 0 is an added T-pose
+            (CMU MotionBuilder and Daz BVH) *and* frame 0 is not continuous with the motion (the
+            Xia 2015 files use CMU's names without the added frame).
+        mapping: a mapping file or {SMPL joint: Point} overriding or completing the rig
+            (:mod:`mdd_core.mocap.mapping`).
+        unit: metres per file unit, or ``m``, ``cm``, ``mm``, ``inch``, ``ft``; None = the
+            preset's or the ASF's, else inferred from the figure's height.
+        up: the file's up axis (``y``, ``z``, ``-z``, ...) or ``auto`` to infer it from the motion.
+        forward: the direction the subject faces in the file (``+z``, ``-z``, ``+x``, ``-x``),
+            turned to +Z; None = left as it is.
 
     Raises:
         MotionFormatError: malformed file, unknown rig, implausible or unknown units, no frames.
@@ -139,11 +158,13 @@ def load_motion(
     path = Path(path)
     suffix = format_suffix(path)
     first_frame = 0
+    notes: list[str] = []
     if suffix == ".bvh":
         data = read_bvh(path)
-        preset = _preset(path, data.names, rig)
+        preset, how = _preset(path, data.names, data.parents, bvh_rest_positions(data), rig, mapping)
         data = repair_offsets(data, preset.offset_repairs)
         raw = bvh_world_positions(data)
+        rest_frame0: bool | None = frame0_is_rest_pose(data)
         names = list(data.names)
         header_fps: float | None = data.header_fps
         unit_m, unit_source = preset.unit_m, "preset"
@@ -154,16 +175,23 @@ def load_motion(
             skeleton = read_asf(skeleton)
         amc = read_amc(path, skeleton)
         first_frame = amc.first_frame
-        with np.errstate(over="ignore", invalid="ignore"):  # absurd lengths: refused by check_positions
+        with np.errstate(over="ignore", invalid="ignore"):  # absurd lengths: refused by check_finite
             raw = amc_world_positions(skeleton, amc)
         names = skeleton.point_names()
-        preset = _preset(path, names, rig)
+        rest_frame0 = None
+        preset, how = _preset(path, names, asf_point_parents(skeleton), raw[0], rig, mapping)
         header_fps = None
         unit_m, unit_source = skeleton.metres_per_unit, "asf"
     else:
         raise MotionFormatError(str(path), f"unsupported file type {suffix or '(none)'!r}; expected .bvh or .amc")
+    notes.append(how)
 
-    drop = preset.tpose_frame0 if drop_tpose is None else drop_tpose
+    if drop_tpose is None:
+        drop = preset.tpose_frame0 and (rest_frame0 if rest_frame0 is not None else True)
+        if preset.tpose_frame0 and not drop:
+            notes.append(f"frame 0 kept: rig {preset.name} usually adds a T-pose there, this file's frame 0 is motion")
+    else:
+        drop = drop_tpose
     if drop:
         if raw.shape[0] < 2:
             raise MotionFormatError(str(path), "no frames after the added T-pose frame 0")
@@ -173,12 +201,22 @@ def load_motion(
     except ValueError as exc:
         raise MotionFormatError(str(path), str(exc).removeprefix(f"{path}: ")) from None
     _check_rate(path, rate, fps_source, raw.shape[0])
-    if not np.isfinite(raw[:1]).all():
-        raise MotionFormatError(str(path), "non-finite joint positions after forward kinematics (absurd OFFSET?)")
+    with np.errstate(invalid="ignore"):
+        biggest = float(np.nan_to_num(np.abs(raw), nan=np.inf).max()) if raw.size else 0.0
+    if biggest > MAX_FILE_COORDINATE:  # before any inference: 1e308 offsets overflow every measure
+        raise MotionFormatError(
+            str(path), f"joint positions reach {biggest:.3g} file units after forward kinematics (absurd OFFSET?)"
+        )
+    raw, up_note = _orient(path, raw, names, preset, up, forward)
+    notes.append(up_note)
+    if unit is not None:
+        unit_m, unit_source = parse_unit(path, unit), "argument"
     if unit_m is None:
         unit_m, unit_source = _infer_unit(path, raw, names, preset), "height"
     else:
         _check_height(path, raw, names, preset, unit_m, unit_source)
+    height = _height_units(raw, names, preset) * unit_m
+    notes.append(f"units: {unit_m:g} m per unit ({unit_source}), figure {height:.2f} m tall")
     positions = raw * unit_m
     check_finite(path, positions)
     return SourceMotion(
@@ -192,7 +230,90 @@ def load_motion(
         unit_source=unit_source,
         dropped_tpose=drop,
         first_frame=first_frame,
+        notes=notes,
     )
+
+
+UNIT_NAMES_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "in": 0.0254, "ft": 0.3048, "dm": 0.1}
+
+
+def parse_unit(path: str | Path, unit: str | float) -> float:
+    """Metres per file unit from ``--unit`` (a name or a positive number)."""
+    if isinstance(unit, str) and unit.strip().lower() in UNIT_NAMES_M:
+        return UNIT_NAMES_M[unit.strip().lower()]
+    try:
+        value = float(unit)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not (np.isfinite(value) and value > 0):
+        raise MotionFormatError(
+            str(path), f"--unit {str(unit)[:40]!r}: expected {', '.join(UNIT_NAMES_M)} or metres per unit (> 0)"
+        )
+    return value
+
+
+def bvh_rest_positions(data: BVHData) -> np.ndarray:
+    """(J, 3) joint positions of the rest pose (OFFSETs only, no rotation), in file units."""
+    rest = np.zeros((len(data.names), 3))
+    with np.errstate(over="ignore", invalid="ignore"):
+        for j, p in enumerate(data.parents):
+            rest[j] = data.offsets[j] + (rest[p] if p >= 0 else 0.0)
+    return rest
+
+
+def asf_point_parents(skeleton: ASFSkeleton) -> list[int]:
+    """Parent index of each point of ``skeleton.point_names()`` (a bone's point is its start joint)."""
+    names = skeleton.point_names()
+    index = {n: i for i, n in enumerate(names)}
+    parent = skeleton.parent_of()
+    out = []
+    for name in names:
+        if name == "root":
+            out.append(-1)
+        elif name.endswith("_end") and name not in skeleton.bones:
+            out.append(index[name[: -len("_end")]])
+        else:
+            out.append(index[parent[name]])
+    return out
+
+
+def frame0_is_rest_pose(data: BVHData) -> bool:
+    """Whether frame 0 looks like an added T-pose: the root's rotation channels exactly 0 there and not in frame 1.
+
+    CMU's cgspeed conversions (MotionBuilder and Daz) add such a frame; files that reuse their
+    joint names without it (the Xia 2015 style set) start with motion, and their frame 0 is kept.
+    """
+    roots = [j for j, p in enumerate(data.parents) if p < 0]
+    start = data.channel_starts[roots[0]]
+    rot = [start + c for c, name in enumerate(data.channels[roots[0]]) if name in ROTATION_CHANNELS]
+    if data.num_frames < 2 or not rot:
+        return data.num_frames >= 2
+    return bool(np.all(data.motion[0, rot] == 0) and np.any(data.motion[1, rot] != 0))
+
+
+def _orient(
+    path: Path, raw: np.ndarray, names: list[str], preset: RigPreset, up: str, forward: str | None
+) -> tuple[np.ndarray, str]:
+    """``raw`` turned Y-up (and to face +Z if ``forward`` is given), with a line saying what was done."""
+    try:
+        if up == "auto":
+            axis, share = infer_up(preset.to_smpl22(raw, names))
+            note = f"up axis {axis.lstrip('+')} (inferred from the ankle-to-head direction, {share:.0%} along it)"
+            if share < 0.6:
+                raise MotionFormatError(
+                    str(path), f"up axis unclear: the figure is {share:.0%} along {axis} at best; pass --up"
+                )
+        else:
+            axis, note = normalise_axis(up), f"up axis {up} (given)"
+        out = to_y_up(raw, axis)
+        if forward is not None:
+            out = to_forward_z(out, forward)
+            note += f", facing {forward} turned to +z"
+    except ValueError as exc:
+        if isinstance(exc, MotionFormatError):
+            raise
+        raise MotionFormatError(str(path), f"--up/--forward: {exc}") from None
+    return out, note
 
 
 def _check_rate(path: Path, rate: float, source: str, frames: int) -> None:
@@ -245,15 +366,19 @@ def check_body(path: str | Path, joints: np.ndarray, fps: float) -> None:
             )  # fmt: skip
 
 
-def _preset(path: Path, names: list[str], rig: str | RigPreset | None) -> RigPreset:
+def _preset(
+    path: Path,
+    names: list[str],
+    parents,
+    rest: np.ndarray,
+    rig: str | RigPreset | None,
+    mapping: str | Path | dict | None = None,
+) -> tuple[RigPreset, str]:
     try:
-        if rig is None:
-            return detect_rig(names, source="joints")
-        preset = get_rig(rig)
-        if preset.unmapped(names):
-            raise UnknownRigError(preset.unmapped_message(names))
-        return preset
-    except UnknownRigError as exc:
+        return resolve_rig(names, parents, rest, rig, mapping)
+    except (UnknownRigError, ValueError) as exc:
+        if isinstance(exc, MotionFormatError):
+            raise
         raise MotionFormatError(str(path), str(exc)) from None
 
 
@@ -412,6 +537,7 @@ class ImportedMotion:
         source_fps, fps_source, rig, unit_source: as in :class:`SourceMotion`.
         start_frame: the 20 fps frame of the whole take that ``joints[0]`` is (non-zero for a
             partial AMC take), so that clip ranges of the whole take can be placed on ``joints``.
+        notes: what was found or inferred (rig and matches, up axis, units, floor), one line each.
     """
 
     path: str
@@ -423,6 +549,7 @@ class ImportedMotion:
     rig: str
     unit_source: str
     start_frame: int = 0
+    notes: list[str] = dataclasses.field(default_factory=list)
 
     def window_joints(self) -> list[np.ndarray]:
         return [self.joints[s:e] for s, e in self.windows]
@@ -438,23 +565,42 @@ def import_file(
     max_len: int = MAX_FRAMES,
     min_len: int = MIN_FRAMES,
     placement: str = "even",
+    mapping: str | Path | dict | None = None,
+    unit: str | float | None = None,
+    up: str = "auto",
+    forward: str | None = None,
+    tpose_frame: bool | None = None,
+    floor: bool = False,
 ) -> ImportedMotion:
-    """Load, map to SMPL-22, resample to 20 fps and window one file. Raises ``MotionFormatError``."""
-    motion = load_motion(path, fps=fps, rig=rig, fps_table=fps_table)
+    """Load, map to SMPL-22, resample to 20 fps and window one file. Raises ``MotionFormatError``.
+
+    ``rig``, ``mapping``, ``unit``, ``up``, ``forward`` and ``tpose_frame`` (``drop_tpose``) are
+    as in :func:`load_motion`; ``floor`` puts the lowest foot joint of the take at y = 0.
+    """
+    motion = load_motion(
+        path, fps=fps, rig=rig, fps_table=fps_table, drop_tpose=tpose_frame, mapping=mapping, unit=unit, up=up,
+        forward=forward,
+    )  # fmt: skip
     offset, start_frame = grid_alignment(motion.first_frame, motion.fps, TARGET_FPS)
     smpl = to_smpl22(motion)
     check_body(path, smpl, motion.fps)
-    joints = resample(smpl, motion.fps, TARGET_FPS, mode, offset).astype(np.float32)
+    joints = resample(smpl, motion.fps, TARGET_FPS, mode, offset)
+    notes = list(motion.notes)
+    if floor and len(joints):
+        lift = floor_offset(joints)
+        joints[..., 1] -= lift
+        notes.append(f"floor: moved {-lift:+.3f} m so that the lowest foot joint is at 0")
     return ImportedMotion(
         path=motion.path,
         trial=trial_id(path) or base_name(path),
-        joints=joints,
+        joints=joints.astype(np.float32),
         windows=window_bounds(len(joints), max_len, min_len, placement),
         source_fps=motion.fps,
         fps_source=motion.fps_source,
         rig=motion.rig.name,
         unit_source=motion.unit_source,
         start_frame=start_frame,
+        notes=notes,
     )
 
 

@@ -27,8 +27,11 @@ def test_corpus_layout_and_metadata(cmu_corpus) -> None:
     assert stats["captions_by_origin"]["humanml3d"] > 0 and stats["captions_by_origin"]["motion"] > 0
     mean, std = ds.mean_std()
     assert np.isfinite(mean).all() and (std > 0).all()
-    # subject 35 has no ASF here: its takes are reported, not silently dropped
-    assert "35.asf" in (cmu_corpus / "failures.txt").read_text()
+    # every take imports (35.asf is in the data since 2026-12-20); the partial AMC take 32_01, whose
+    # frames are numbered from 120, sits at its own 20 fps frames (from 20), not at 0
+    assert (cmu_corpus / "failures.txt").read_text() == ""
+    starts = [int(r["start_20fps"]) for r in _index(cmu_corpus) if r["trial"] == "32_01"]
+    assert starts and min(starts) == 20
 
 
 def test_split_by_subject_never_by_clip(cmu_corpus) -> None:

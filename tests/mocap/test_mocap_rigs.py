@@ -122,7 +122,9 @@ def test_unknown_rig_names_the_unmapped_joints(tmp_path: Path) -> None:
         load_motion(path)
     message = str(info.value)
     assert message.startswith(str(path)) and "unknown rig" in message
-    assert "closest preset: rig 'mixamo' cannot map SMPL joint(s) L_knee (needs LeftLeg), head (needs Head)" in message
+    assert "pass --rig PRESET or --mapping FILE" in message  # the flags that fix it
+    assert "the closest preset 'mixamo' cannot map SMPL joint(s) L_knee (needs LeftLeg), head (needs Head)" in message
+    assert "by names and hierarchy: no joint named like a head below the chest 'mixamorig:Spine2'" in message
 
 
 def test_detect_rig_raises_its_own_error() -> None:

@@ -39,7 +39,7 @@ def _bvh(tmp_path: Path, text: str, name: str = "02_03.bvh") -> Path:
         ("Frames: 60", "Frames: \u00b2", r"frame count '\u00b2' is not a whole number"),
         ("Frame Time: .0083333", "Frame Time: 1e-320", r"Frame Time gives inf fps, outside 1-10000 fps; pass --fps"),
         ("Frame Time: .0083333", "Frame Time: 100", r"Frame Time gives 0.01 fps, outside 1-10000 fps; pass --fps"),
-        ("OFFSET 1.65674 -1.80282 0.62477", "OFFSET 1e308 1e308 1e308", r"the figure would be inf m tall"),
+        ("OFFSET 1.65674 -1.80282 0.62477", "OFFSET 1e308 1e308 1e308", r"joint positions reach \S+ file units"),
     ],
     ids=["unicode-channels", "unicode-frames", "tiny-frame-time", "huge-frame-time", "offset-1e308"],
 )
@@ -53,7 +53,7 @@ def test_root_far_away_and_stretched_offsets(tmp_path: Path) -> None:
     first = next(i for i, line in enumerate(lines) if line.startswith("Frame Time")) + 1
     values = lines[first + 5].split()
     lines[first + 5] = " ".join(["1e300"] + values[1:])
-    _refused(_bvh(tmp_path, "\n".join(lines) + "\n"), r"a joint is 5.64e\+298 m from the origin at frame 4")
+    _refused(_bvh(tmp_path, "\n".join(lines) + "\n"), r"joint positions reach 1e\+300 file units")
     # an offset of 1e5 units (5.6 km) on the left forearm: an arm no body has
     text = re.sub(r"(JOINT LeftForeArm\s*\{\s*OFFSET)\s+\S+", r"\1 1e5", MB_TEXT, count=1)
     assert text != MB_TEXT
@@ -67,7 +67,7 @@ def test_deep_hierarchy_is_parsed_without_recursion(tmp_path: Path) -> None:
 def test_long_tokens_are_cut_in_messages(tmp_path: Path) -> None:
     text = MB_TEXT.replace("ROOT Hips", "ROOT Hips\n" + "x" * 1_000_000, 1)
     message = _refused(_bvh(tmp_path, text), r"expected '\{', found 'xxx")
-    assert message.endswith("...") and len(message) < 400
+    assert "x..." in message and len(message) < 300
 
 
 def test_long_take_is_capped(tmp_path: Path) -> None:
