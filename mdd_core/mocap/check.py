@@ -42,6 +42,10 @@ class CheckReport:
             for rig, n in sorted(by_rig.items())
         ]
         lines.append("frame rates: " + ", ".join(f"{k}: {v}" for k, v in sorted(rates.items())))
+        short = [r.path for r in self.results if not r.windows]
+        if short:
+            lines.append(f"imported but too short for a window (under 40 frames at 20 fps): {len(short)} files: "
+                         + ", ".join(short[:10]) + (", ..." if len(short) > 10 else ""))  # fmt: skip
         lines.append(f"imported {len(self.results)} files, failed {len(self.failures)}, in {self.seconds:.1f} s")
         return lines
 

@@ -57,3 +57,38 @@ def test_cli_help_lists_commands(capsys) -> None:
     out = capsys.readouterr().out
     for command in ("import", "corpus", "train-vq", "tokenize", "generate"):
         assert command in out
+
+
+def _two_takes(tmp_path: Path) -> Path:
+    """93_06 (AMC, 402 frames at 60 fps: one clip) and a Bandai Namco take of 20 frames (no clip)."""
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("93_06.amc", "93.asf"):
+        shutil.copy(MOCAP / "cmu" / name, src)
+    shutil.copy(MOCAP / "bandai_namco" / "dataset-1_dash_normal_001.bvh", src / "short.bvh")
+    return src
+
+
+def test_import_reports_files_too_short_for_a_clip_and_prints_findings(tmp_path, capsys) -> None:
+    src = _two_takes(tmp_path)
+    code = main(["import", str(src), "--out", str(tmp_path / "ds"), "--no-mirror", "--floor", "--fps", "60"])
+    assert code == 0
+    captured = capsys.readouterr()
+    assert "1 clips from 1 files (1 imported but too short for a clip, 0 failed)" in captured.out
+    assert "short.bvh: no clip: 7 frames at 20 fps (0.3 s), shorter than the 40-frame minimum" in captured.err
+    assert "rig bandai_namco (detected from the joint names)" in captured.err and "up axis y (inferred" in captured.err
+    assert "floor: moved" in captured.err
+    assert "short.bvh: no clip" in (tmp_path / "ds" / "failures.txt").read_text()
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [(["--unit", "furlong"], "--unit 'furlong': expected m, cm"), (["--up", "w"], "--up: 'w' is not an axis"),
+     (["--rig", "nope"], "--rig 'nope': unknown preset")],
+)  # fmt: skip
+def test_bad_import_options_fail_once_with_exit_code_2(tmp_path, capsys, option, message) -> None:
+    src = _two_takes(tmp_path)
+    assert main(["import", str(src), "--out", str(tmp_path / "ds"), "--fps", "60", *option]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "ds").exists()
