@@ -278,7 +278,7 @@ def asf_point_parents(skeleton: ASFSkeleton) -> list[int]:
 
 
 def frame0_is_rest_pose(data: BVHData) -> bool:
-    """Whether frame 0 looks like an added T-pose: the root's rotation channels exactly 0 there and not in frame 1.
+    """Whether frame 0 looks like an added T-pose: the root's rotation channels are exactly 0 there.
 
     CMU's cgspeed conversions (MotionBuilder and Daz) add such a frame; files that reuse their
     joint names without it (the Xia 2015 style set) start with motion, and their frame 0 is kept.
@@ -288,7 +288,7 @@ def frame0_is_rest_pose(data: BVHData) -> bool:
     rot = [start + c for c, name in enumerate(data.channels[roots[0]]) if name in ROTATION_CHANNELS]
     if data.num_frames < 2 or not rot:
         return data.num_frames >= 2
-    return bool(np.all(data.motion[0, rot] == 0) and np.any(data.motion[1, rot] != 0))
+    return bool(np.all(data.motion[0, rot] == 0))
 
 
 def _orient(
@@ -410,7 +410,7 @@ def _check_height(path: Path, raw: np.ndarray, names: list[str], preset: RigPres
         raise MotionFormatError(
             str(path),
             f"unknown units: at {unit_m:g} m per unit ({source} {preset.name}) the figure would be {height:.2f} m "
-            f"tall, a person is {lo}-{hi} m",
+            f"tall, a person is {lo}-{hi} m; pass --unit",
         )
 
 
@@ -421,7 +421,12 @@ def _infer_unit(path: Path, raw: np.ndarray, names: list[str], preset: RigPreset
         if lo <= height * unit_m <= hi:
             return unit_m
     tried = ", ".join(f"{name} -> {height * u:.3g} m" for name, u in _UNIT_CANDIDATES_M.items())
-    raise MotionFormatError(str(path), f"unknown units: no unit gives a figure {lo}-{hi} m tall ({tried})")
+    suggest = 1.75 / height if np.isfinite(height) and height > 0 else float("nan")
+    raise MotionFormatError(
+        str(path),
+        f"unknown units: no unit gives a figure {lo}-{hi} m tall ({tried}); the figure is {height:.3g} units tall: "
+        f"pass --unit METRES_PER_UNIT (--unit {suggest:.3g} makes it 1.75 m)",
+    )
 
 
 def to_smpl22(motion: SourceMotion, rig: str | RigPreset | None = None) -> np.ndarray:
