@@ -131,10 +131,15 @@ def _motions_dataset(args: argparse.Namespace, work: Path) -> Path:
         raise ValueError(f"--motions {motions}: neither a HumanML3D-layout dataset nor a folder with mocap files "
                          "(.bvh, .amc, optionally .xz)")
     work.mkdir(parents=True, exist_ok=True)
-    import_cmd.run(argparse.Namespace(
-        inputs=[motions], out=imported, captions=None, fps=args.fps, name=f"{motions.name}_motions",
-        caption_kind="automatic", licence=args.licence, commercial=args.commercial,
-        subject_regex=args.subject_regex, require_captions=False, no_mirror=False, overwrite=False))
+    # Parse through the importer's own parser, so that every import option gets its default.
+    parser = argparse.ArgumentParser(prog="mdd import")
+    import_cmd.add_arguments(parser)
+    import_args = parser.parse_args([str(motions), "--out", str(imported), "--name", f"{motions.name}_motions",
+                                     "--caption-kind", "automatic", "--licence", args.licence,
+                                     "--subject-regex", args.subject_regex])
+    import_args.fps = args.fps
+    import_args.commercial = args.commercial
+    import_cmd.run(import_args)
     return imported
 
 

@@ -62,6 +62,8 @@ class RigPreset:
         tpose_frame0: frame 0 is an added T-pose (not part of the take) and is dropped.
         offset_repairs: BVH joint -> joint whose OFFSET it takes when its own is zero.
         notes: why the choices are what they are.
+        up_axis: the exporter's up axis (``+y``) when the preset is one dataset's and every take of it
+            is known to be so; None = inferred from each take.
     """
 
     name: str
@@ -73,6 +75,7 @@ class RigPreset:
     tpose_frame0: bool = False
     offset_repairs: dict[str, str] = field(default_factory=dict)
     notes: str = ""
+    up_axis: str | None = None
 
     def __post_init__(self) -> None:
         if set(self.joints) != set(SMPL22_JOINT_NAMES):
@@ -177,6 +180,7 @@ CMU_ASF = RigPreset(
     joints=_CMU_ASF_JOINTS,
     signature=("lhipjoint", "lowerback"),
     unit_m=CMU_ASF_UNIT_M,
+    up_axis="+y",  # Acclaim ASF/AMC is Y-up (CMU, HDM05), also in takes that lie down throughout
     notes=_CMU_NOTES + " Units come from the ASF ':units length' line.",
 )
 
@@ -233,6 +237,7 @@ CMU_AMC2BVH = RigPreset(
     joints=_rename(_CMU_ASF_JOINTS, _AMC2BVH_NAMES),
     signature=("lhipjoint", "lowerback"),
     unit_m=CMU_ASF_UNIT_M,
+    up_axis="+y",  # Acclaim ASF/AMC is Y-up (CMU, HDM05), also in takes that lie down throughout
     tpose_frame0=False,
     offset_repairs={"lowerneck": "thorax", "lclavicle": "thorax", "rclavicle": "thorax"},
     notes=_CMU_NOTES + " Same points as the ASF preset; ASF units; no T-pose frame (the header's 30 fps is "
@@ -366,6 +371,7 @@ ACCAD = RigPreset(
     | _mirror(_ACCAD_LEFT, _swap_prefix("Left", "Right")),
     signature=("ToSpine",),
     unit_m=0.01,
+    up_axis="+y",  # Male1 crawls and lies through whole takes, where the inference would turn it
     notes=(
         "pelvis = 20% of the way from Hips to Spine (about 0.08 m above the hip joints, like SMPL's 0.09 m); "
         "spine1/spine2/spine3 = 15% and 85% from Spine to Spine1 and 10% from Spine1 to Neck (0.31, 0.17 and "

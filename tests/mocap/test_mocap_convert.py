@@ -144,7 +144,9 @@ def test_windows() -> None:
         window_bounds(100, max_len=30, min_len=40)
 
 
-TAKES = sorted(p for p in DATA.rglob("*") if p.name.endswith((".bvh", ".bvh.xz", ".amc", ".amc.xz")))
+# foreign/ holds files that need import options by design (tests/mocap/test_mocap_foreign.py)
+TAKES = sorted(p for p in DATA.rglob("*") if p.name.endswith((".bvh", ".bvh.xz", ".amc", ".amc.xz"))
+               and "foreign" not in p.relative_to(DATA).parts)
 
 
 def anatomical_forward(joints: np.ndarray) -> np.ndarray:
