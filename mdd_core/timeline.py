@@ -43,12 +43,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from mdd_core.evaluation.physics import SeamStatistics, seam_statistics
+from mdd_core.evaluation.physics import PhysicsMetrics, SeamStatistics, physics_metrics, seam_statistics
+from mdd_core.grounding import Grounding, ground_tail
 from mdd_core.representation import features_to_joints
 
 MAX_TIMELINE_SECONDS = 600.0  # ten minutes: 12,000 frames at 20 fps, ~270 windows
 DEFAULT_OVERLAP_TOKENS = 4  # 16 frames = 0.8 s of context fixed at each window's start
 DECODE_MODES = ("whole", "crossfade")
+PHYSICS_FLOOR_M = 0.0  # HumanML3D's floor, which the model's single windows stand on
+LEAVES_FLOOR_M = 0.15  # a window whose still feet stand this high on average (floating_m) is off the floor
 _FRAME_TOLERANCE = 1e-3  # frames: seconds * fps this close to a whole token count is exact (float32 from Blender)
 
 
@@ -109,6 +112,8 @@ class TimelineOutput:
     frames_per_token: int
     overlap_tokens: int
     decode: str
+    grounding: list[list[Grounding]] = dataclasses.field(default_factory=list)  # per grounded window, per sample
+    physics: dict[str, list[list[PhysicsMetrics]]] = dataclasses.field(default_factory=dict)  # see timeline_physics
 
     def __len__(self) -> int:
         return len(self.joints)
@@ -132,6 +137,12 @@ class TimelineOutput:
         """(sample, seam frame) of every seam with a visible jump (``physics.seam_statistics``)."""
         return [(i, s.frame) for i, row in enumerate(self.seams) for s in row if s.jump]
 
+    @property
+    def off_floor(self) -> list[tuple[int, int]]:
+        """(sample, window) of every window whose still feet stand more than ``LEAVES_FLOOR_M`` above the floor."""
+        return [(i, k) for i, row in enumerate(self.physics.get("windows", [])) for k, m in enumerate(row)
+                if m.floating_m > LEAVES_FLOOR_M]
+
     def motion(self, i: int) -> np.ndarray:
         """Joints (T, J, 3) of sample ``i``."""
         return self.joints[i]
@@ -151,6 +162,21 @@ class TimelineOutput:
             "seam_frames": self.seam_frames,
             "seams": [[_finite(dataclasses.asdict(s)) for s in row] for row in self.seams],
             "jumps": [{"sample": i, "frame": f, "seconds": f / fps} for i, f in self.jumps],
+            **self._describe_floor(),
+        }  # fmt: skip
+
+    def _describe_floor(self) -> dict[str, Any]:
+        """Physics per window and segment, the grounding done, and the windows off the floor."""
+        fps, fpt = self.fps, self.frames_per_token
+        spans = window_frames(self.windows, fpt)
+        return {
+            "physics": {"floor_m": PHYSICS_FLOOR_M, "leaves_floor_m": LEAVES_FLOOR_M,
+                        **{part: [[m.as_dict() for m in row] for row in rows] for part, rows in self.physics.items()}},
+            "grounding": [{"window": k, "samples": [dataclasses.asdict(g) for g in row]}
+                          for k, row in enumerate(self.grounding)],
+            "off_floor": [{"sample": i, "window": k, "segment": self.windows[k].segment,
+                           "start_s": spans[k][0] / fps, "end_s": spans[k][1] / fps,
+                           "floating_m": self.physics["windows"][i][k].floating_m} for i, k in self.off_floor],
         }  # fmt: skip
 
 
@@ -348,6 +374,21 @@ def decode_timeline(vq_vae, windows: Sequence[Window], window_tokens: Sequence[t
     return torch.cat(parts, dim=1).numpy()
 
 
+def window_frames(windows: Sequence[Window], frames_per_token: int) -> list[tuple[int, int]]:
+    """The frames each window adds, ``(start, end)``: its new tokens (they tile the timeline)."""
+    return [(w.first_new_token * frames_per_token, w.end_token * frames_per_token) for w in windows]
+
+
+def timeline_physics(joints: np.ndarray, windows: Sequence[Window], segments: Sequence[Segment], fps: float,
+                     frames_per_token: int) -> dict[str, list[list[PhysicsMetrics]]]:
+    """``physics_metrics`` (floor at ``PHYSICS_FLOOR_M``) per sample over each window's new frames and
+    each segment: ``{"windows": [[...] per sample], "segments": [[...] per sample]}``."""
+    parts = {"windows": window_frames(windows, frames_per_token),
+             "segments": [(s.start_frame, s.end_frame) for s in segments]}
+    return {name: [[physics_metrics(j[a:b], fps, floor=PHYSICS_FLOOR_M) for a, b in spans] for j in joints]
+            for name, spans in parts.items()}
+
+
 def timeline_seams(joints: np.ndarray, seam_frames: Sequence[int], fps: float) -> list[list[SeamStatistics]]:
     """``physics.seam_statistics`` of every sample (empty lists when there is no seam)."""
     if not len(seam_frames):
@@ -363,7 +404,7 @@ def timeline_seams(joints: np.ndarray, seam_frames: Sequence[int], fps: float) -
 def generate_timeline(pipe, segments: Any, samples: int = 1, scale: float | None = None, steps: int | None = None,
                       seed: int | None = None, overlap_tokens: int = DEFAULT_OVERLAP_TOKENS,
                       callback: Callable[[int, int], bool | None] | None = None, *, guidance: str | None = None,
-                      decode: str = "whole") -> TimelineOutput:
+                      decode: str = "whole", ground: bool = True) -> TimelineOutput:
     """Generate ``samples`` motions following ``segments`` = ``[(prompt, seconds), ...]`` (module docstring).
 
     Args:
@@ -375,6 +416,8 @@ def generate_timeline(pipe, segments: Any, samples: int = 1, scale: float | None
         callback: ``callback(step, total)`` over all windows' steps; returning False cancels
             (``GenerationCancelled``, nothing returned).
         decode: ``"whole"`` (one decoding pass, the default) or ``"crossfade"``.
+        ground: keep each window's tail, the next window's overlap, on the motion's floor
+            (``mdd_core.grounding``); False chains the tokens as sampled (for comparison).
     """
     from mdd_core import pipeline as P
 
@@ -397,6 +440,8 @@ def generate_timeline(pipe, segments: Any, samples: int = 1, scale: float | None
 
     total = steps * len(windows)
     generated: list[torch.Tensor] = []
+    grounding: list[list[Grounding]] = []
+    floor_heights = [np.zeros(0) for _ in range(samples)]
     so_far = torch.zeros(samples, 0, dtype=torch.long)
     for w in windows:
         fixed_tokens = fixed_mask = None
@@ -412,15 +457,19 @@ def generate_timeline(pipe, segments: Any, samples: int = 1, scale: float | None
         out = pipe(parts[w.segment].prompt, length=w.tokens * fpt, samples=samples, scale=scale, steps=steps,
                    seed=window_seed(seed, w.index), callback=on_step, fixed_tokens=fixed_tokens,
                    fixed_mask=fixed_mask, guidance=guidance)
-        generated.append(out.tokens)
         so_far = torch.cat([so_far, out.tokens[:, w.overlap:]], dim=1)
+        if ground and w.index < len(windows) - 1:  # the tail the next window starts from
+            so_far, done = ground_tail(pipe.vq_vae, pipe.skeleton, pipe.fps, so_far, w.first_new_token, floor_heights)
+            grounding.append(done)
+        generated.append(torch.cat([out.tokens[:, : w.overlap], so_far[:, w.first_new_token:]], dim=1))
 
     features = decode_timeline(pipe.vq_vae, windows, generated, decode)
     joints = features_to_joints(features, pipe.skeleton).astype(np.float32)
     result = TimelineOutput(tokens=so_far, features=features, joints=joints, segments=parts, windows=windows,
                             window_tokens=generated, seams=[], seed=seed, fps=pipe.fps, frames_per_token=fpt,
-                            overlap_tokens=int(overlap_tokens), decode=decode)
+                            overlap_tokens=int(overlap_tokens), decode=decode, grounding=grounding)
     result.seams = timeline_seams(joints, result.seam_frames, pipe.fps)
+    result.physics = timeline_physics(joints, windows, parts, pipe.fps, fpt)
     return result
 
 

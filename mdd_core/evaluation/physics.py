@@ -132,6 +132,24 @@ def foot_skating(
 # Floating and penetration
 
 
+def lowest_foot(
+    joints: Any, fps: float = 20.0, *, speed_threshold: float = SKATE_SPEED_M_S, feet: tuple[int, ...] = FOOT_JOINTS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, the y of the lowest foot joint (ankles and toes) and whether it is a support frame:
+    that joint moves slower than ``speed_threshold`` (3-D speed, m/s, forward difference; backward at
+    the last frame), i.e. a foot stands still and carries the body. Both ``(T,)``."""
+    fps = _check_fps(fps)
+    p = _check(joints, 2)
+    f = p[:, list(feet)]
+    lowest = np.argmin(f[..., 1], axis=1)  # (T,)
+    rows = np.arange(len(p))
+    point = f[rows, lowest]  # (T, 3) the lowest foot joint of each frame
+    ahead = f[np.minimum(rows + 1, len(p) - 1), lowest]
+    behind = f[np.maximum(rows - 1, 0), lowest]
+    step = np.where((rows < len(p) - 1)[:, None], ahead - point, point - behind)
+    return point[:, 1], np.linalg.norm(step, axis=-1) * fps < speed_threshold
+
+
 @dataclass(frozen=True)
 class FloatingResult:
     """Floating of one clip (see :func:`floating`).
@@ -167,18 +185,10 @@ def floating(
     above the floor, and ``ratio`` counts ``h_t > height_threshold``. Flight phases
     (moving feet) do not count; the one or two frames at the apex of a vertical jump do.
     """
-    fps = _check_fps(fps)
     p = _check(joints, 2)
     y0 = floor_height(p, floor)
-    f = p[:, list(feet)]
-    lowest = np.argmin(f[..., 1], axis=1)  # (T,)
-    rows = np.arange(len(p))
-    point = f[rows, lowest]  # (T, 3) the lowest foot joint of each frame
-    ahead = f[np.minimum(rows + 1, len(p) - 1), lowest]
-    behind = f[np.maximum(rows - 1, 0), lowest]
-    step = np.where((rows < len(p) - 1)[:, None], ahead - point, point - behind)
-    support = np.linalg.norm(step, axis=-1) * fps < speed_threshold
-    height = point[:, 1] - y0
+    lowest_y, support = lowest_foot(p, fps, speed_threshold=speed_threshold, feet=feet)
+    height = lowest_y - y0
     n = int(support.sum())
     if n == 0:
         return FloatingResult(0.0, 0.0, 0)

@@ -1,0 +1,154 @@
+"""Chained windows kept on the floor (issue 22).
+
+Why a timeline left the floor: a window's last tokens are the ones the denoiser is least sure of,
+and with the default model they are often a run of one "standing still" code whose decoded pose
+stands 0.3-0.7 m above the floor (code 416 in the README's example, seed 0). Alone, that is the
+last second of one clip. Chained, those tokens are exactly the next window's fixed overlap, and the
+denoiser continues the pose it is given: the next window stands in the air for all its length,
+and so does the one after it. The seam statistics (speed, acceleration) stay continuous.
+
+The fix works on the overlap: after a window is sampled, its tail is checked against the floor of
+the motion so far; when the lowest foot stands still above (or below) it until the window's end,
+those frames are shifted onto the floor (root height, joint heights, vertical velocities) and
+re-encoded by the VQ-VAE, and the re-encoded tokens replace the tail. The next window then starts
+from a pose on the floor, and the timeline decodes the same grounded tokens there.
+
+* The floor is the motion's own: the median height of the lowest foot joint over the support frames
+  (foot still, ``physics.lowest_foot``) of the windows before, or of the window itself for the first.
+* A flight phase (feet moving) is never moved: the run must have ``MIN_SUPPORT_FRAMES`` still frames.
+* The shift rises from 0 where the foot last touched the floor, follows the support frames' heights
+  and is interpolated between them, so the grounded tail joins the window's own frames smoothly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+from scipy.ndimage import uniform_filter1d
+
+from mdd_core.evaluation.physics import CONTACT_HEIGHT_M, lowest_foot
+from mdd_core.representation import features_to_joints
+from mdd_core.skeleton import SkeletonDef, get_skeleton
+
+GROUND_TOLERANCE_M = CONTACT_HEIGHT_M  # a still foot this far off the motion's floor is off it (5 cm)
+MIN_SUPPORT_FRAMES = 4  # a tail with fewer still-foot frames is a flight phase (a jump), left alone
+SMOOTH_FRAMES = 5  # moving average of the shift: no kink where it starts
+CONTEXT_TOKENS = 8  # tokens before a window's first new one decoded with it (the decoder's receptive field)
+
+
+@dataclasses.dataclass(frozen=True)
+class Grounding:
+    """What grounding did to one sample's window tail (``shift_m`` 0 and no frames: nothing to do)."""
+
+    floor_m: float | None  # the motion's contact height it grounded to (None: no support frame yet)
+    shift_m: float  # the largest shift, metres (positive: the tail floated and was lowered)
+    first_frame: int | None  # timeline frame where the shift begins
+    tokens: int  # tokens re-encoded
+
+
+def shift_height(features: np.ndarray, offset: np.ndarray, skeleton: str | SkeletonDef = "t2m") -> np.ndarray:
+    """Features ``(T, D)`` of a body lowered by ``offset`` ``(T,)`` metres in every frame (negative: raised).
+
+    Root height (column 3) and every joint's height (RIC y) move by the offset; the joint velocities'
+    y (rotated about Y only, so y is the world's) lose the offset's change, so the features stay
+    consistent for the VQ-VAE encoder. Rotations, the root's ground path and foot contacts are kept.
+    """
+    j = get_skeleton(skeleton).num_joints
+    out = np.array(features, dtype=np.float32, copy=True)
+    offset = np.asarray(offset, dtype=np.float32)
+    if out.ndim != 2 or offset.shape != (len(out),):
+        raise ValueError(f"expected features (T, D) and offset (T,), got {out.shape} and {offset.shape}")
+    out[:, 3] -= offset
+    out[:, 4 + 1:4 + 3 * (j - 1):3] -= offset[:, None]
+    velocity = 4 + 9 * (j - 1)
+    change = np.diff(offset, append=offset[-1])  # velocity row t is g[t+1] - g[t]
+    out[:, velocity + 1:velocity + 3 * j:3] -= change[:, None]
+    return out
+
+
+def tail_shift(heights: np.ndarray, support: np.ndarray, floor: float, start: int = 0,
+               tolerance: float = GROUND_TOLERANCE_M, min_support: int = MIN_SUPPORT_FRAMES) -> np.ndarray | None:
+    """The per-frame shift ``(T,)`` that puts a tail standing off the floor back on it, or None.
+
+    The tail is the run of frames, from ``start`` at the earliest to the end, whose lowest foot is
+    more than ``tolerance`` above (or below) ``floor``, with at least ``min_support`` support frames.
+    The shift begins where the foot was last at the floor's height, equals the excess height on the
+    tail's support frames, is interpolated between them and smoothed over ``SMOOTH_FRAMES``.
+    """
+    excess = np.asarray(heights, dtype=np.float64) - floor
+    support = np.asarray(support, dtype=bool)
+    n = len(excess)
+    for sign in (1.0, -1.0):
+        off = sign * excess > tolerance
+        if not off[-1]:
+            continue
+        touching = np.flatnonzero(~off[:n])
+        run = max(int(touching[-1]) + 1 if touching.size else 0, start)
+        if int(support[run:].sum()) < min_support:
+            return None
+        level = np.flatnonzero(sign * excess[:run] <= 0)  # the foot last at the floor's height
+        begin = max(int(level[-1]) if level.size else 0, start)
+        frames = np.flatnonzero(support[begin:]) + begin
+        anchors = np.concatenate([[begin], frames[frames > begin]])
+        values = np.concatenate([[0.0], np.maximum(sign * excess[anchors[1:]], 0.0)]) * sign
+        shift = np.zeros(n)
+        shift[begin:] = np.interp(np.arange(begin, n), anchors, values)
+        smooth = uniform_filter1d(shift, SMOOTH_FRAMES, mode="nearest")
+        smooth[:begin] = 0.0
+        return smooth
+    return None
+
+
+def _heights(features: np.ndarray, skeleton: SkeletonDef, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    return lowest_foot(features_to_joints(features, skeleton), fps)
+
+
+def _decode(vq_vae, tokens: torch.Tensor) -> np.ndarray:
+    device = vq_vae.mean.device
+    lengths = torch.full((tokens.shape[0],), tokens.shape[1] * vq_vae.config.frames_per_token, dtype=torch.long)
+    with torch.inference_mode():
+        return vq_vae.denormalize(vq_vae.decode(tokens.to(device), lengths)).float().cpu().numpy()
+
+
+def _encode(vq_vae, features: np.ndarray) -> torch.Tensor:
+    x = torch.as_tensor(features[None], device=vq_vae.mean.device)
+    with torch.inference_mode():
+        return vq_vae.encode(vq_vae.normalize(x))[0].cpu()
+
+
+def ground_tail(vq_vae, skeleton: str | SkeletonDef, fps: float, tokens: torch.Tensor, first_new_token: int,
+                floor_heights: list[np.ndarray]) -> tuple[torch.Tensor, list[Grounding]]:
+    """Ground the tail of the window whose new tokens run from ``first_new_token`` to the end of ``tokens``.
+
+    ``tokens`` (S, N) is the timeline so far; ``floor_heights`` holds, per sample, the support-frame
+    heights of the windows before (updated in place with this window's, after grounding). Returns
+    the tokens with each floating tail re-encoded on the floor, and what was done per sample.
+    """
+    sk = get_skeleton(skeleton)
+    fpt = vq_vae.config.frames_per_token
+    span = max(0, first_new_token - CONTEXT_TOKENS)
+    start = (first_new_token - span) * fpt
+    features = _decode(vq_vae, tokens[:, span:])
+    out = tokens.clone()
+    report = []
+    for i in range(len(tokens)):
+        heights, support = _heights(features[i], sk, fps)
+        before = floor_heights[i]
+        own = heights[start:][support[start:]]
+        floor = float(np.median(before)) if before.size >= MIN_SUPPORT_FRAMES else \
+            float(np.median(own)) if own.size >= MIN_SUPPORT_FRAMES else None
+        shift = None if floor is None else tail_shift(heights, support, floor, start)
+        if shift is None:
+            report.append(Grounding(floor, 0.0, None, 0))
+        else:
+            begin = int(np.flatnonzero(shift)[0]) if shift.any() else len(shift) - 1
+            first = begin // fpt
+            grounded = _encode(vq_vae, shift_height(features[i], shift, sk))
+            out[i, span + first:] = grounded[first:].to(out.dtype)
+            report.append(Grounding(floor, float(shift[np.argmax(np.abs(shift))]), (span + first) * fpt,
+                                    len(grounded) - first))
+            heights, support = _heights(_decode(vq_vae, out[i:i + 1, span:])[0], sk, fps)
+        floor_heights[i] = np.concatenate([before, heights[start:][support[start:]]])
+    return out, report
