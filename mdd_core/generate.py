@@ -15,7 +15,8 @@ A timeline instead of one prompt (``mdd_core.timeline``; each segment >= 2 s, a 
 
 writes the same files over the whole timeline (the GIF shows the current segment's prompt under
 each frame, the PNG one row per sample and segment) and ``timeline.json``: segment and window
-boundaries in frames and seconds, and the seam statistics.
+boundaries in frames and seconds, the seam statistics, and physics metrics per window and segment
+(floating, penetration, skating, jitter) with the windows that leave the floor.
 """
 
 from __future__ import annotations
@@ -353,4 +354,5 @@ def run_timeline(args: argparse.Namespace) -> int:
           f"({', '.join(p.name for p in files[:4])}{', ...' if len(files) > 4 else ''})")
     print(f"seams: {len(out.seam_frames)} per sample, largest acceleration {worst:.2f}x the inside 95th percentile; "
           f"visible jumps: {jumps}")
+    print(TL.floor_summary(out))
     return 0

@@ -7,17 +7,22 @@ last second of one clip. Chained, those tokens are exactly the next window's fix
 denoiser continues the pose it is given: the next window stands in the air for all its length,
 and so does the one after it. The seam statistics (speed, acceleration) stay continuous.
 
-The fix works on the overlap: after a window is sampled, its tail is checked against the floor of
-the motion so far; when the lowest foot stands still above (or below) it until the window's end,
-those frames are shifted onto the floor (root height, joint heights, vertical velocities) and
-re-encoded by the VQ-VAE, and the re-encoded tokens replace the tail. The next window then starts
-from a pose on the floor, and the timeline decodes the same grounded tokens there.
+The fix works on the tokens, window by window, before the next window takes its overlap: where
+the lowest foot stands still off the motion's floor (above it or below), those frames are shifted
+onto the floor (root height, joint heights, vertical velocities) and re-encoded by the VQ-VAE, and
+the re-encoded tokens replace the ones whose frames moved. The next window then starts from a pose
+on the floor, and the timeline decodes the same grounded tokens there. Grounding a whole window and
+not only its tail matters too: a window that starts seated under "sits down" has nothing left to do
+and often drifts up into the same static codes in its middle.
 
 * The floor is the motion's own: the median height of the lowest foot joint over the support frames
-  (foot still, ``physics.lowest_foot``) of the windows before, or of the window itself for the first.
-* A flight phase (feet moving) is never moved: the run must have ``MIN_SUPPORT_FRAMES`` still frames.
-* The shift rises from 0 where the foot last touched the floor, follows the support frames' heights
-  and is interpolated between them, so the grounded tail joins the window's own frames smoothly.
+  (foot still, ``physics.lowest_foot``) of the timeline so far, this window included, but never more
+  than ``MAX_FLOOR_M`` above y = 0 (HumanML3D's floor, which a first window could already float over).
+* A flight phase (feet moving) is never moved: a run must hold ``MIN_SUPPORT_FRAMES`` still frames.
+* The shift rises from 0 where the foot was last at the floor's height, follows the support frames'
+  heights, is interpolated between them and falls back to 0 where the foot is down again, so the
+  grounded frames join the window's own smoothly.
+* Known limit: a motion that really stands on something (stairs, a box) is pulled down to the floor.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ from mdd_core.skeleton import SkeletonDef, get_skeleton
 GROUND_TOLERANCE_M = CONTACT_HEIGHT_M  # a still foot this far off the motion's floor is off it (5 cm)
 MIN_SUPPORT_FRAMES = 4  # a tail with fewer still-foot frames is a flight phase (a jump), left alone
 SMOOTH_FRAMES = 5  # moving average of the shift: no kink where it starts
+MAX_FLOOR_M = CONTACT_HEIGHT_M  # the motion's floor is never taken higher than this above y = 0 (HumanML3D's)
+MIN_SHIFT_M = 0.01  # a token whose frames move less keeps its code (re-encoding is not free)
 CONTEXT_TOKENS = 8  # tokens before a window's first new one decoded with it (the decoder's receptive field)
 
 
@@ -68,37 +75,44 @@ def shift_height(features: np.ndarray, offset: np.ndarray, skeleton: str | Skele
     return out
 
 
-def tail_shift(heights: np.ndarray, support: np.ndarray, floor: float, start: int = 0,
-               tolerance: float = GROUND_TOLERANCE_M, min_support: int = MIN_SUPPORT_FRAMES) -> np.ndarray | None:
-    """The per-frame shift ``(T,)`` that puts a tail standing off the floor back on it, or None.
+def floor_shift(heights: np.ndarray, support: np.ndarray, floor: float, start: int = 0,
+                tolerance: float = GROUND_TOLERANCE_M, min_support: int = MIN_SUPPORT_FRAMES) -> np.ndarray:
+    """The per-frame shift ``(T,)`` that puts still feet standing off the floor back on it (zeros: none).
 
-    The tail is the run of frames, from ``start`` at the earliest to the end, whose lowest foot is
-    more than ``tolerance`` above (or below) ``floor``, with at least ``min_support`` support frames.
-    The shift begins where the foot was last at the floor's height, equals the excess height on the
-    tail's support frames, is interpolated between them and smoothed over ``SMOOTH_FRAMES``.
+    A run is a stretch of frames, from ``start`` on, whose lowest foot is more than ``tolerance``
+    above (or below) ``floor``; it is moved when it holds at least ``min_support`` support frames
+    (a flight phase, feet moving, is not). The shift spans the run widened to the frames where the
+    foot was at the floor's height, is 0 at those ends, equals the excess height on the support
+    frames between, is interpolated across the others and smoothed over ``SMOOTH_FRAMES``.
     """
     excess = np.asarray(heights, dtype=np.float64) - floor
     support = np.asarray(support, dtype=bool)
     n = len(excess)
+    shift = np.zeros(n)
+    frames = np.arange(n)
     for sign in (1.0, -1.0):
-        off = sign * excess > tolerance
-        if not off[-1]:
-            continue
-        touching = np.flatnonzero(~off[:n])
-        run = max(int(touching[-1]) + 1 if touching.size else 0, start)
-        if int(support[run:].sum()) < min_support:
-            return None
-        level = np.flatnonzero(sign * excess[:run] <= 0)  # the foot last at the floor's height
-        begin = max(int(level[-1]) if level.size else 0, start)
-        frames = np.flatnonzero(support[begin:]) + begin
-        anchors = np.concatenate([[begin], frames[frames > begin]])
-        values = np.concatenate([[0.0], np.maximum(sign * excess[anchors[1:]], 0.0)]) * sign
-        shift = np.zeros(n)
-        shift[begin:] = np.interp(np.arange(begin, n), anchors, values)
+        off = (sign * excess > tolerance) & (frames >= start)
+        level = np.flatnonzero(sign * excess <= 0)  # frames with the foot at (or through) the floor's height
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], off.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            if int(support[a:b].sum()) < min_support:
+                continue
+            before, after = level[level < a], level[level >= b]
+            begin = max(int(before[-1]) if before.size else start, start)
+            end = int(after[0]) if after.size else n - 1
+            inner = np.flatnonzero(support[begin + 1:end]) + begin + 1
+            anchors = np.concatenate([[begin], inner, [end] if after.size else []]).astype(int)
+            values = np.maximum(sign * excess[anchors], 0.0) * sign
+            values[0] = 0.0
+            if after.size:
+                values[-1] = 0.0
+            run = np.interp(np.arange(begin, end + 1), anchors, values)
+            shift[begin:end + 1] = np.where(np.abs(run) > np.abs(shift[begin:end + 1]), run, shift[begin:end + 1])
+    if shift.any():
         smooth = uniform_filter1d(shift, SMOOTH_FRAMES, mode="nearest")
-        smooth[:begin] = 0.0
+        smooth[:start] = 0.0
         return smooth
-    return None
+    return shift
 
 
 def _heights(features: np.ndarray, skeleton: SkeletonDef, fps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -118,13 +132,13 @@ def _encode(vq_vae, features: np.ndarray) -> torch.Tensor:
         return vq_vae.encode(vq_vae.normalize(x))[0].cpu()
 
 
-def ground_tail(vq_vae, skeleton: str | SkeletonDef, fps: float, tokens: torch.Tensor, first_new_token: int,
-                floor_heights: list[np.ndarray]) -> tuple[torch.Tensor, list[Grounding]]:
-    """Ground the tail of the window whose new tokens run from ``first_new_token`` to the end of ``tokens``.
+def ground_window(vq_vae, skeleton: str | SkeletonDef, fps: float, tokens: torch.Tensor, first_new_token: int,
+                  floor_heights: list[np.ndarray]) -> tuple[torch.Tensor, list[Grounding]]:
+    """Ground the window whose new tokens run from ``first_new_token`` to the end of ``tokens``.
 
     ``tokens`` (S, N) is the timeline so far; ``floor_heights`` holds, per sample, the support-frame
-    heights of the windows before (updated in place with this window's, after grounding). Returns
-    the tokens with each floating tail re-encoded on the floor, and what was done per sample.
+    heights of the windows before (extended in place with this window's, after grounding). Returns
+    the tokens with every run of still feet off the floor re-encoded on it, and what was done per sample.
     """
     sk = get_skeleton(skeleton)
     fpt = vq_vae.config.frames_per_token
@@ -136,19 +150,17 @@ def ground_tail(vq_vae, skeleton: str | SkeletonDef, fps: float, tokens: torch.T
     for i in range(len(tokens)):
         heights, support = _heights(features[i], sk, fps)
         before = floor_heights[i]
-        own = heights[start:][support[start:]]
-        floor = float(np.median(before)) if before.size >= MIN_SUPPORT_FRAMES else \
-            float(np.median(own)) if own.size >= MIN_SUPPORT_FRAMES else None
-        shift = None if floor is None else tail_shift(heights, support, floor, start)
-        if shift is None:
+        seen = np.concatenate([before, heights[start:][support[start:]]])
+        floor = min(float(np.median(seen)), MAX_FLOOR_M) if seen.size >= MIN_SUPPORT_FRAMES else None
+        shift = np.zeros(len(heights)) if floor is None else floor_shift(heights, support, floor, start)
+        moved = np.abs(shift).reshape(-1, fpt).max(axis=1) > MIN_SHIFT_M  # tokens whose frames move
+        if not moved.any():
             report.append(Grounding(floor, 0.0, None, 0))
         else:
-            begin = int(np.flatnonzero(shift)[0]) if shift.any() else len(shift) - 1
-            first = begin // fpt
             grounded = _encode(vq_vae, shift_height(features[i], shift, sk))
-            out[i, span + first:] = grounded[first:].to(out.dtype)
-            report.append(Grounding(floor, float(shift[np.argmax(np.abs(shift))]), (span + first) * fpt,
-                                    len(grounded) - first))
+            out[i, span:][torch.from_numpy(moved)] = grounded[torch.from_numpy(moved)].to(out.dtype)
+            report.append(Grounding(floor, float(shift[np.argmax(np.abs(shift))]),
+                                    (span + int(np.flatnonzero(moved)[0])) * fpt, int(moved.sum())))
             heights, support = _heights(_decode(vq_vae, out[i:i + 1, span:])[0], sk, fps)
         floor_heights[i] = np.concatenate([before, heights[start:][support[start:]]])
     return out, report

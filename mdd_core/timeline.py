@@ -23,6 +23,11 @@ How it works:
   linearly over the overlap) is kept for comparison (``benchmarks/seams.py``).
 * **One root.** The joints come from ``features_to_joints`` over the whole timeline, so the root
   (yaw and position, accumulated from the features' velocities) continues across windows.
+* **On the floor.** Before the next window takes its overlap, every run of still feet off the
+  motion's floor in the new window is shifted onto it and re-encoded (``mdd_core.grounding``, issue
+  22): left alone, a window's floating last tokens became the next window's start and the chain
+  stood in the air from there on. ``physics`` holds ``physics_metrics`` per window and per segment;
+  ``off_floor`` lists the windows whose still feet stand more than ``LEAVES_FLOOR_M`` above the floor.
 * **Seeds.** Window ``k`` samples with a seed derived from ``(seed, k)``: the same seed repeats the
   whole timeline bit for bit.
 
@@ -44,7 +49,7 @@ import numpy as np
 import torch
 
 from mdd_core.evaluation.physics import PhysicsMetrics, SeamStatistics, physics_metrics, seam_statistics
-from mdd_core.grounding import Grounding, ground_tail
+from mdd_core.grounding import Grounding, ground_window
 from mdd_core.representation import features_to_joints
 
 MAX_TIMELINE_SECONDS = 600.0  # ten minutes: 12,000 frames at 20 fps, ~270 windows
@@ -178,6 +183,18 @@ class TimelineOutput:
                            "start_s": spans[k][0] / fps, "end_s": spans[k][1] / fps,
                            "floating_m": self.physics["windows"][i][k].floating_m} for i, k in self.off_floor],
         }  # fmt: skip
+
+
+def floor_summary(out: TimelineOutput) -> str:
+    """One line on the floor: the worst window's floating, the grounding done, the windows off the floor."""
+    windows = out.physics.get("windows", [])
+    worst = max((m.floating_m for row in windows for m in row), default=0.0)
+    moved = sum(g.tokens > 0 for row in out.grounding for g in row)
+    spans = window_frames(out.windows, out.frames_per_token)
+    off = ", ".join(f"sample {i} window {k + 1} ({spans[k][0] / out.fps:g}-{spans[k][1] / out.fps:g} s, "
+                    f"{windows[i][k].floating_m:.2f} m)" for i, k in out.off_floor) or "none"
+    return (f"floor: still feet at most {worst:.2f} m above it (per window, floating_m); {moved} window(s) grounded; "
+            f"windows off the floor (> {LEAVES_FLOOR_M:g} m): {off}")
 
 
 def _finite(row: dict[str, Any]) -> dict[str, Any]:
@@ -416,8 +433,8 @@ def generate_timeline(pipe, segments: Any, samples: int = 1, scale: float | None
         callback: ``callback(step, total)`` over all windows' steps; returning False cancels
             (``GenerationCancelled``, nothing returned).
         decode: ``"whole"`` (one decoding pass, the default) or ``"crossfade"``.
-        ground: keep each window's tail, the next window's overlap, on the motion's floor
-            (``mdd_core.grounding``); False chains the tokens as sampled (for comparison).
+        ground: put every window's still feet back on the motion's floor before the next window
+            takes its overlap (``mdd_core.grounding``); False chains the tokens as sampled (for comparison).
     """
     from mdd_core import pipeline as P
 
@@ -458,8 +475,8 @@ def generate_timeline(pipe, segments: Any, samples: int = 1, scale: float | None
                    seed=window_seed(seed, w.index), callback=on_step, fixed_tokens=fixed_tokens,
                    fixed_mask=fixed_mask, guidance=guidance)
         so_far = torch.cat([so_far, out.tokens[:, w.overlap:]], dim=1)
-        if ground and w.index < len(windows) - 1:  # the tail the next window starts from
-            so_far, done = ground_tail(pipe.vq_vae, pipe.skeleton, pipe.fps, so_far, w.first_new_token, floor_heights)
+        if ground:  # before the next window takes its overlap from these tokens
+            so_far, done = ground_window(pipe.vq_vae, pipe.skeleton, pipe.fps, so_far, w.first_new_token, floor_heights)
             grounding.append(done)
         generated.append(torch.cat([out.tokens[:, : w.overlap], so_far[:, w.first_new_token:]], dim=1))
 
