@@ -13,7 +13,8 @@ A timeline instead of one prompt (each segment >= 2 s, a multiple of 0.2 s):
 
 writes the same files over the whole timeline (the GIF shows the current segment's prompt under
 each frame, the PNG one row per sample and segment) and ``timeline.json``: segment and window
-boundaries in frames and seconds, and the seam statistics.
+boundaries in frames and seconds, the seam statistics, and physics metrics per window and segment
+(floating, penetration, skating, jitter) with the windows that leave the floor.
 
 Both build one ``GenerationRequest`` (``mdd_core.request``) and run it with ``run_request``, as the
 worker and the add-on do. Everything is checked before the model loads (the request against the
@@ -222,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
     done = False
     try:
         from mdd_core.pipeline import MDDPipeline, torch_device
-        from mdd_core.timeline import run_request
+        from mdd_core.timeline import floor_summary, run_request
 
         device = torch_device(args.device)
         pipe = MDDPipeline.from_pretrained(model, device=device)
@@ -256,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
         jumps = ", ".join(f"sample {i} at {f / out.fps:g} s" for i, f in out.jumps) or "none"
         print(f"seams: {len(out.seam_frames)} per sample, largest acceleration {worst:.2f}x the inside 95th "
               f"percentile; visible jumps: {jumps}")
+        print(floor_summary(out))
     return 0
 
 

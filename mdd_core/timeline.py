@@ -27,6 +27,12 @@ How it works:
   linearly over the overlap) is kept for comparison (``benchmarks/seams.py``).
 * **One root.** The joints come from ``features_to_joints`` over the whole timeline, so the root
   (yaw and position, accumulated from the features' velocities) continues across windows.
+* **On the floor.** In a chained request, before the next window takes its overlap, every run of
+  still feet off the motion's floor in the new window is shifted onto it and re-encoded
+  (``mdd_core.grounding``, issue 22): left alone, a window's floating last tokens became the next
+  window's start and the chain stood in the air from there on. A one-window request is left as
+  sampled. ``physics`` holds ``physics_metrics`` per window and per segment; ``off_floor`` lists the
+  windows whose still feet stand more than ``LEAVES_FLOOR_M`` above the floor.
 * **Seeds.** Window 0 samples with the request's seed (so a one-window request is exactly
   ``pipe(prompt, frames, seed=seed)``), window ``k > 0`` with a seed derived from ``(seed, k)``: the
   same seed repeats the whole timeline bit for bit.
@@ -46,11 +52,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from mdd_core.evaluation.physics import SeamStatistics, seam_statistics
+from mdd_core.evaluation.physics import PhysicsMetrics, SeamStatistics, physics_metrics, seam_statistics
+from mdd_core.grounding import Grounding, ground_window
 from mdd_core.representation import features_to_joints
 from mdd_core.request import DEFAULT_OVERLAP_TOKENS, GenerationRequest, Segment
 
 DECODE_MODES = ("whole", "crossfade")
+PHYSICS_FLOOR_M = 0.0  # HumanML3D's floor, which the model's single windows stand on
+LEAVES_FLOOR_M = 0.15  # a window whose still feet stand this high on average (floating_m) is off the floor
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,6 +105,8 @@ class GenerationResult:
     frames_per_token: int
     overlap_tokens: int
     decode: str
+    grounding: list[list[Grounding]] = dataclasses.field(default_factory=list)  # per grounded window, per sample
+    physics: dict[str, list[list[PhysicsMetrics]]] = dataclasses.field(default_factory=dict)  # see timeline_physics
 
     def __len__(self) -> int:
         return len(self.joints)
@@ -119,6 +130,12 @@ class GenerationResult:
         """(sample, seam frame) of every seam with a visible jump (``physics.seam_statistics``)."""
         return [(i, s.frame) for i, row in enumerate(self.seams) for s in row if s.jump]
 
+    @property
+    def off_floor(self) -> list[tuple[int, int]]:
+        """(sample, window) of every window whose still feet stand more than ``LEAVES_FLOOR_M`` above the floor."""
+        return [(i, k) for i, row in enumerate(self.physics.get("windows", [])) for k, m in enumerate(row)
+                if m.floating_m > LEAVES_FLOOR_M]
+
     def motion(self, i: int) -> np.ndarray:
         """Joints (T, J, 3) of sample ``i``."""
         return self.joints[i]
@@ -138,7 +155,34 @@ class GenerationResult:
             "seam_frames": self.seam_frames,
             "seams": [[_finite(dataclasses.asdict(s)) for s in row] for row in self.seams],
             "jumps": [{"sample": i, "frame": f, "seconds": f / fps} for i, f in self.jumps],
+            **self._describe_floor(),
         }  # fmt: skip
+
+    def _describe_floor(self) -> dict[str, Any]:
+        """Physics per window and segment, the grounding done, and the windows off the floor."""
+        fps, fpt = self.fps, self.frames_per_token
+        spans = window_frames(self.windows, fpt)
+        return {
+            "physics": {"floor_m": PHYSICS_FLOOR_M, "leaves_floor_m": LEAVES_FLOOR_M,
+                        **{part: [[m.as_dict() for m in row] for row in rows] for part, rows in self.physics.items()}},
+            "grounding": [{"window": k, "samples": [dataclasses.asdict(g) for g in row]}
+                          for k, row in enumerate(self.grounding)],
+            "off_floor": [{"sample": i, "window": k, "segment": self.windows[k].segment,
+                           "start_s": spans[k][0] / fps, "end_s": spans[k][1] / fps,
+                           "floating_m": self.physics["windows"][i][k].floating_m} for i, k in self.off_floor],
+        }  # fmt: skip
+
+
+def floor_summary(out: GenerationResult) -> str:
+    """One line on the floor: the worst window's floating, the grounding done, the windows off the floor."""
+    windows = out.physics.get("windows", [])
+    worst = max((m.floating_m for row in windows for m in row), default=0.0)
+    moved = sum(g.tokens > 0 for row in out.grounding for g in row)
+    spans = window_frames(out.windows, out.frames_per_token)
+    off = ", ".join(f"sample {i} window {k + 1} ({spans[k][0] / out.fps:g}-{spans[k][1] / out.fps:g} s, "
+                    f"{windows[i][k].floating_m:.2f} m)" for i, k in out.off_floor) or "none"
+    return (f"floor: still feet at most {worst:.2f} m above it (per window, floating_m); {moved} window(s) grounded; "
+            f"windows off the floor (> {LEAVES_FLOOR_M:g} m): {off}")
 
 
 def _finite(row: dict[str, Any]) -> dict[str, Any]:
@@ -227,6 +271,21 @@ def decode_timeline(vq_vae, windows: Sequence[Window], window_tokens: Sequence[t
     return torch.cat(parts, dim=1).numpy()
 
 
+def window_frames(windows: Sequence[Window], frames_per_token: int) -> list[tuple[int, int]]:
+    """The frames each window adds, ``(start, end)``: its new tokens (they tile the timeline)."""
+    return [(w.first_new_token * frames_per_token, w.end_token * frames_per_token) for w in windows]
+
+
+def timeline_physics(joints: np.ndarray, windows: Sequence[Window], segments: Sequence[Segment], fps: float,
+                     frames_per_token: int) -> dict[str, list[list[PhysicsMetrics]]]:
+    """``physics_metrics`` (floor at ``PHYSICS_FLOOR_M``) per sample over each window's new frames and
+    each segment: ``{"windows": [[...] per sample], "segments": [[...] per sample]}``."""
+    parts = {"windows": window_frames(windows, frames_per_token),
+             "segments": [(s.start_frame, s.end_frame) for s in segments]}
+    return {name: [[physics_metrics(j[a:b], fps, floor=PHYSICS_FLOOR_M) for a, b in spans] for j in joints]
+            for name, spans in parts.items()}
+
+
 def timeline_seams(joints: np.ndarray, seam_frames: Sequence[int], fps: float) -> list[list[SeamStatistics]]:
     """``physics.seam_statistics`` of every sample (empty lists when there is no seam)."""
     if not len(seam_frames):
@@ -240,12 +299,14 @@ def timeline_seams(joints: np.ndarray, seam_frames: Sequence[int], fps: float) -
 
 
 def run_request(pipe, request: GenerationRequest, callback: Callable[[int, int], bool | None] | None = None, *,
-                decode: str = "whole") -> GenerationResult:
+                decode: str = "whole", ground: bool = True) -> GenerationResult:
     """Generate ``request`` with ``pipe`` (an ``MDDPipeline``); everything is checked before the first step.
 
     ``callback(step, total)`` counts the steps of all windows; returning False cancels
     (``GenerationCancelled``, nothing returned). ``decode``: ``"whole"`` (one decoding pass, the default)
-    or ``"crossfade"`` (each window alone, blended over the overlap; for comparison).
+    or ``"crossfade"`` (each window alone, blended over the overlap; for comparison). ``ground``: in a
+    chained request, put every window's still feet back on the motion's floor before the next window
+    takes its overlap (``mdd_core.grounding``); False chains the tokens as sampled (for comparison).
     """
     if not isinstance(request, GenerationRequest):
         raise ValueError(f"request must be a GenerationRequest, got {type(request).__name__}")
@@ -265,6 +326,8 @@ def run_request(pipe, request: GenerationRequest, callback: Callable[[int, int],
 
     total = steps * len(windows)
     generated: list[torch.Tensor] = []
+    grounding: list[list[Grounding]] = []
+    floor_heights = [np.zeros(0) for _ in range(samples)]
     so_far = torch.zeros(samples, 0, dtype=torch.long)
     for w in windows:
         fixed_tokens = fixed_mask = None
@@ -280,15 +343,19 @@ def run_request(pipe, request: GenerationRequest, callback: Callable[[int, int],
         out = pipe(parts[w.segment].prompt, w.tokens * fpt, samples=samples, scale=request.scale, steps=steps,
                    seed=window_seed(seed, w.index), callback=on_step, fixed_tokens=fixed_tokens,
                    fixed_mask=fixed_mask, guidance=request.guidance, output_type="tokens")
-        generated.append(out.tokens)
         so_far = torch.cat([so_far, out.tokens[:, w.overlap:]], dim=1)
+        if ground and len(windows) > 1:  # before the next window takes its overlap from these tokens
+            so_far, done = ground_window(pipe.vq_vae, pipe.skeleton, pipe.fps, so_far, w.first_new_token, floor_heights)
+            grounding.append(done)
+        generated.append(torch.cat([out.tokens[:, : w.overlap], so_far[:, w.first_new_token:]], dim=1))
 
     features = decode_timeline(pipe.vq_vae, windows, generated, decode)
     joints = features_to_joints(features, pipe.skeleton).astype(np.float32)
     result = GenerationResult(tokens=so_far, features=features, joints=joints, segments=parts, windows=windows,
                               window_tokens=generated, seams=[], seed=seed, fps=pipe.fps, frames_per_token=fpt,
-                              overlap_tokens=overlap, decode=decode)
+                              overlap_tokens=overlap, decode=decode, grounding=grounding)
     result.seams = timeline_seams(joints, result.seam_frames, pipe.fps)
+    result.physics = timeline_physics(joints, windows, parts, pipe.fps, fpt)
     return result
 
 
