@@ -130,7 +130,7 @@ def main() -> int:
     joints = _motion(args.samples, args.frames)
     obj = rig.build_rig(scene, pm.fit_rest_joints(joints))
     rest = rig.rest_pose_of(obj)
-    pose = pm.solve_pose(keying._armature_space(obj, joints), rest)
+    pose = pm.solve_pose(keying._armature_space(obj, joints, rest), rest)
     channels = 91
     assert all(len(keying._channels(pose, s, [])) == channels for s in range(args.samples))
     keys = args.samples * args.frames * channels

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from . import placement
 from . import posemath as pm
 from .rig import rest_pose_of
 
@@ -218,16 +219,14 @@ def _stash(ad: bpy.types.AnimData, action: bpy.types.Action, start: int) -> bpy.
     return tr
 
 
-def _armature_space(obj: bpy.types.Object, joints_y: np.ndarray) -> np.ndarray:
+def _armature_space(obj: bpy.types.Object, joints_y: np.ndarray, rest: pm.RestPose) -> np.ndarray:
     """Y-up joints in metres, relative to ``obj`` -> its armature space (Blender axes).
 
-    The object's location and rotation place the motion; its scale is undone, so a rig
-    imported in centimetres (object scale 0.01) still moves in metres.
+    The motion stands upright in world space, placed at the object's origin and turned to
+    face where the rig faces (``placement``); the object's rotation, scale (a rig in
+    centimetres has scale 0.01) and parents are undone, so the motion still moves in metres.
     """
-    scale = np.array(obj.matrix_world.to_scale())
-    if np.any(np.abs(scale) < 1e-12):
-        raise ValueError(f"object {obj.name!r}: has a zero scale")
-    return pm.to_blender(joints_y) / scale
+    return placement.armature_motion(joints_y, np.array(obj.matrix_world), rest.heads)
 
 
 @dataclass(frozen=True)
@@ -258,7 +257,8 @@ def solve_motion(
     joints = pm.check_joints(joints)
     if in_place:
         joints = pm.in_place(joints)
-    pose = pm.solve_pose(_armature_space(obj, joints), rest_pose_of(obj))
+    rest = rest_pose_of(obj)
+    pose = pm.solve_pose(_armature_space(obj, joints, rest), rest)
     loc_bones = [[j for j in range(1, pm.NUM_JOINTS) if pose.residual[s, j] > location_tolerance]
                  for s in range(joints.shape[0])]  # fmt: skip
     return SolvedMotion(pose, loc_bones)

@@ -2,7 +2,8 @@
 
 The mapping (SMPL joint -> bone) comes from a preset (Mixamo, Rigify metarig names) or
 the user; ``retarget_math.check_mapping`` names whatever is missing. The target keeps
-its proportions: rotations follow the motion, the root path is scaled by leg length, and
+its proportions: rotations follow the motion, the root path is scaled by leg length, the
+motion is placed upright in world space whatever the object's transform (``placement``), and
 feet in contact are pinned (``retarget_math``). Keys, actions, NLA tracks and the
 undo-on-failure are those of ``keying.write_motion``; only the pelvis gets location keys.
 """
@@ -14,9 +15,10 @@ from collections.abc import Callable, Mapping
 import bpy
 import numpy as np
 
+from . import placement
 from . import posemath as pm
 from . import retarget_math as rm
-from .keying import KeyedMotion, SolvedMotion, _armature_space, write_motion
+from .keying import KeyedMotion, SolvedMotion, write_motion
 
 __all__ = ["guess_mapping", "mapped_rest_pose", "retarget_motion"]
 
@@ -69,8 +71,9 @@ def retarget_motion(
     joints = pm.check_joints(joints)
     if in_place:
         joints = pm.in_place(joints)
-    motion = _armature_space(obj, joints)
-    scale = rm.leg_length(rest.heads) / rm.leg_length(motion)
+    matrix_world = np.array(obj.matrix_world)
+    scale = placement.leg_scale(rest.heads, matrix_world, joints)  # world units: object scale and parents count
+    motion = placement.armature_motion(joints, matrix_world, rest.heads, scale=scale)
     if not foot_lock:
         contacts = None
     elif contacts is None:
@@ -81,7 +84,9 @@ def retarget_motion(
         if contacts.shape != (*joints.shape[:2], 2):
             raise ValueError(f"contacts: expected ({joints.shape[0]}, {joints.shape[1]}, 2) left/right flags, "
                              f"got {contacts.shape}")  # fmt: skip
-    positions = rm.retarget_positions(motion, rest, root_scale=scale, contacts=contacts)
+    lin = matrix_world[:3, :3]
+    floor = (lin.T @ np.array([0.0, 0.0, 1.0]), np.linalg.solve(lin, [0.0, 0.0, 1.0]))  # world Z, in armature space
+    positions = rm.retarget_positions(motion, rest, root_scale=1.0, contacts=contacts, floor=floor)
     pose = pm.solve_pose(positions, rest)
     solved = SolvedMotion(pose, [[] for _ in range(len(joints))], tuple(mapping[j] for j in pm.JOINT_NAMES))
     meta = {"root_scale": scale, **(metadata or {})}

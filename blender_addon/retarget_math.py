@@ -20,7 +20,7 @@ from . import posemath as pm
 
 __all__ = [
     "PRESETS", "match_preset", "check_mapping", "leg_length", "to_target_proportions", "foot_contacts",
-    "lock_feet", "retarget_positions",
+    "lock_feet", "retarget_positions", "onto_floor",
 ]  # fmt: skip
 
 _MIXAMO = (
@@ -192,15 +192,37 @@ def lock_feet(positions: np.ndarray, contacts: np.ndarray, rest: pm.RestPose, *,
     return p
 
 
+_FEET = (pm.L_ANKLE, pm.R_ANKLE, pm.L_FOOT, pm.R_FOOT)
+
+
+def onto_floor(positions: np.ndarray, rest: pm.RestPose, height: np.ndarray, lift: np.ndarray) -> np.ndarray:
+    """Shift each sample (S, T, 22, 3) so its lowest foot joint over the clip is as low as the rest's.
+
+    The target's legs hang from its own hips, which sit higher or lower on its pelvis than
+    SMPL's, so a pelvis placed by leg length alone leaves the feet off the floor (18 cm on
+    Rigify's metarig). ``height`` (3,) gives a point's height (``p @ height``, e.g. world Z
+    of an armature-space point) and ``lift`` (3,) the displacement raising it by one unit.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    feet = list(_FEET)
+    low = (p[..., feet, :] @ height).min(axis=(-1, -2))  # (S,)
+    delta = float((rest.heads[feet] @ height).min()) - low
+    return p + delta[:, None, None, None] * np.asarray(lift, dtype=np.float64)
+
+
 def retarget_positions(
-    joints: np.ndarray, rest: pm.RestPose, *, root_scale: float, contacts: np.ndarray | None = None
-) -> np.ndarray:
+    joints: np.ndarray, rest: pm.RestPose, *, root_scale: float, contacts: np.ndarray | None = None,
+    floor: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:  # fmt: skip
     """Target-proportion joints (S, T, 22, 3) for motion ``joints`` (S, T, 22, 3), both armature space.
 
     The pelvis path is ``root_scale`` times the motion's (about the armature origin);
+    ``floor`` = (height, lift) puts the feet on the rest's floor (``onto_floor``);
     ``contacts`` (S, T, 2) pins the feet (``lock_feet``).
     """
     out = to_target_proportions(joints, rest, root_scale * np.asarray(joints)[..., pm.PELVIS, :])
+    if floor is not None:
+        out = onto_floor(out, rest, *floor)
     if contacts is not None:
         out = np.stack([lock_feet(out[s], contacts[s], rest) for s in range(len(out))])
     return out
