@@ -99,7 +99,8 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
     preset: EnumProperty(
         name="Bone names", description="Which names to look for when filling the bone map",
         items=(("AUTO", "Auto", "The preset matching most bones"), ("MIXAMO", "Mixamo", "mixamorig:Hips, ..."),
-               ("RIGIFY", "Rigify", "Rigify metarig names: spine, thigh.L, ...")),
+               ("RIGIFY", "Rigify", "Rigify metarig names: spine, thigh.L, ..."),
+               ("RIGIFY_RIG", "Rigify rig", "A generated Rigify rig: keys on its FK controls, switches set to FK")),
         default="AUTO",
     )  # fmt: skip
     bone_map: CollectionProperty(

@@ -15,6 +15,7 @@ from collections.abc import Callable, Mapping
 import bpy
 import numpy as np
 
+from . import control_rig as cr
 from . import placement
 from . import posemath as pm
 from . import retarget_math as rm
@@ -27,13 +28,27 @@ def guess_mapping(obj: bpy.types.Object, preset: str = "AUTO") -> tuple[str, dic
     """(preset, SMPL joint -> bone) found among ``obj``'s bones; joints without a match are left out."""
     if obj is None or obj.type != "ARMATURE":
         raise ValueError(f"object {getattr(obj, 'name', obj)!r}: not an armature")
-    return rm.match_preset(obj.data.bones.keys(), preset)
+    names = obj.data.bones.keys()
+    if preset in ("AUTO", "RIGIFY_RIG") and cr.is_rigify_rig(names):
+        return "RIGIFY_RIG", dict(cr.RIGIFY_DEFORM)  # keys go on its FK controls (``control_rig``)
+    if preset == "RIGIFY_RIG":
+        return preset, {j: b for j, b in cr.RIGIFY_DEFORM.items() if b in names}
+    return rm.match_preset(names, preset)
+
+
+def _is_control_rig(obj: bpy.types.Object, mapping: Mapping[str, str]) -> bool:
+    """A generated Rigify rig mapped through its ORG bones: keys go on its FK controls."""
+    return dict(mapping) == cr.RIGIFY_DEFORM and cr.is_rigify_rig(obj.data.bones.keys())
 
 
 def mapped_rest_pose(obj: bpy.types.Object, mapping: Mapping[str, str]) -> pm.RestPose:
     """The rest (armature space) of the mapped bones in SMPL order; ValueError for a bad mapping."""
     bones = obj.data.bones
-    rm.check_mapping(mapping, {b.name: (b.parent.name if b.parent else None) for b in bones})
+    parents = {b.name: (b.parent.name if b.parent else None) for b in bones}
+    if _is_control_rig(obj, mapping):  # ORG bones hang from tweak/MCH bones: the SMPL order is Rigify's own
+        parents.update({mapping[j]: (mapping[pm.JOINT_NAMES[p]] if p >= 0 else None)
+                        for j, p in zip(pm.JOINT_NAMES, pm.PARENTS, strict=True)})  # fmt: skip
+    rm.check_mapping(mapping, parents)
     heads = np.zeros((pm.NUM_JOINTS, 3))
     rots = np.zeros((pm.NUM_JOINTS, 3, 3))
     for j, joint in enumerate(pm.JOINT_NAMES):
@@ -87,8 +102,27 @@ def retarget_motion(
     lin = matrix_world[:3, :3]
     floor = (lin.T @ np.array([0.0, 0.0, 1.0]), np.linalg.solve(lin, [0.0, 0.0, 1.0]))  # world Z, in armature space
     positions = rm.retarget_positions(motion, rest, root_scale=1.0, contacts=contacts, floor=floor)
-    pose = pm.solve_pose(positions, rest)
-    solved = SolvedMotion(pose, [[] for _ in range(len(joints))], tuple(mapping[j] for j in pm.JOINT_NAMES))
+    no_locations: list[list[int]] = [[] for _ in range(len(joints))]
+    if _is_control_rig(obj, mapping):
+        specs = cr.RIGIFY_CONTROLS
+        rests = np.array([np.array(obj.data.bones[c.bone].matrix_local) for c in specs])
+        pose = cr.control_channels(cr.body_transforms(positions, rest), rests, specs)
+        solved = SolvedMotion(pose, no_locations, tuple(c.bone for c in specs))
+    else:
+        specs = ()
+        pose = pm.solve_pose(positions, rest)
+        solved = SolvedMotion(pose, no_locations, tuple(mapping[j] for j in pm.JOINT_NAMES))
     meta = {"root_scale": scale, **(metadata or {})}
     keyed = write_motion(obj, solved, name=name, scene=scene, active=active, metadata=meta, report=report)
+    if specs:
+        _set_switches(obj, cr.RIGIFY_SWITCHES)
     return keyed
+
+
+def _set_switches(obj: bpy.types.Object, switches: tuple[tuple[str, str, float], ...]) -> None:
+    """Set a control rig's custom-property switches (IK/FK, follow) that the solved keys assume."""
+    for bone, prop, value in switches:
+        pb = obj.pose.bones.get(bone)
+        if pb is not None and prop in pb.keys():
+            pb[prop] = value
+    obj.update_tag()

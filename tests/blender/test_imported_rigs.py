@@ -62,3 +62,49 @@ def test_rigify_metarig_keeps_its_proportions_upright_on_the_floor(bpy_scene):
     assert m["spine_dir_deg"] < 0.05  # upright: pelvis->spine as the source's
     assert abs(m["lowest_foot_vs_rest_mm"]) < 0.5
     assert 30 < m["pos_mean_mm"] < 200  # its proportions are its own (hips 2x wider, higher on the pelvis)
+
+
+def test_rigify_generated_rig_is_driven_through_its_fk_controls(bpy_scene):
+    """A generated Rigify rig: keys on torso/spine_fk/neck/head/shoulder/*_fk, switches at FK; the ORG bones follow."""
+    obj = ir.rigify_generated()
+    for pb in obj.pose.bones:  # a user's rig left in IK, the neck following the torso half-way
+        if "IK_FK" in pb.keys():
+            pb["IK_FK"] = 0.0
+    preset, m = _retarget(obj, fixture_motion("upstream_012314"))
+    assert preset == "RIGIFY_RIG"
+    assert m["dir_max_deg"] < 0.05 and m["spine_dir_deg"] < 0.05 and abs(m["lowest_foot_vs_rest_mm"]) < 0.5
+    assert all(obj.pose.bones[f"{b}_parent.{s}"]["IK_FK"] == 1.0 for b in ("thigh", "upper_arm") for s in "LR")
+    curves = _fcurves(obj.animation_data.action)
+    keyed = {fc.data_path.split('"')[1] for fc in curves}
+    assert {"torso", "thigh_fk.L", "shin_fk.R", "upper_arm_fk.L", "hand_fk.R", "neck", "head"} <= keyed
+    assert not any(b.startswith(("ORG-", "DEF-", "MCH-")) for b in keyed)
+    located = {fc.data_path.split('"')[1] for fc in curves if fc.data_path.endswith("location")}
+    assert located == {"torso"}
+
+
+def _fcurves(action):
+    from blender_addon.keying import LAYERED
+
+    if not LAYERED:
+        return list(action.fcurves)
+    return [fc for layer in action.layers for strip in layer.strips for bag in strip.channelbags for fc in bag.fcurves]
+
+
+def test_partial_rigify_rig_names_missing_joints_and_leaves_the_scene(bpy_scene):
+    obj = ir.rigify_metarig()
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    for name in ("hand.L", "toe.R"):
+        obj.data.edit_bones.remove(obj.data.edit_bones[name])
+    bpy.ops.object.mode_set(mode="OBJECT")
+    n_actions = len(bpy.data.actions)
+    with pytest.raises(ValueError, match=r"^bone mapping: unmapped required bones: R_foot, L_wrist$"):
+        retarget.retarget_motion(obj, fixture_motion("03_jump"), name="jump")
+    assert len(bpy.data.actions) == n_actions and obj.animation_data is None
+
+
+@pytest.mark.parametrize("prefix", ["mixamorig:", "mixamorig1:", "mixamorig12:", "Armature|mixamorig:", ""])
+def test_mixamo_prefixes(bpy_scene, tmp_path, prefix):
+    obj = ir.mixamo_fbx(tmp_path, target_rest_y(np.ones(22)), prefix=prefix)
+    preset, mapping = retarget.guess_mapping(obj)
+    assert preset == "MIXAMO" and mapping["pelvis"] == prefix + "Hips" and len(mapping) == 22
