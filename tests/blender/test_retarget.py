@@ -55,7 +55,9 @@ def test_mixamo_rig_follows_bone_directions_with_scaled_root(bpy_scene):
     ratio = keyed.actions[0]["mdd_root_scale"]
     assert ratio == pytest.approx(rm.leg_length(target_rest_y(scale)) / rm.leg_length(joints), rel=1e-6)
     offset = np.array([0.5, 0.0, 0.2])  # the object's location, in Y-up axes
-    assert np.abs(got[:, 0] - (ratio * want[:, 0] + offset)).max() < 1e-6  # the motion is placed at the object
+    placed = got[:, 0] - (ratio * want[:, 0] + offset)
+    assert np.abs(placed[:, [0, 2]]).max() < 1e-6  # the motion is placed at the object
+    assert np.ptp(placed[:, 1]) < 1e-6 and abs(placed[0, 1]) < 0.02  # lifted once, to put the feet on the floor
     assert all(obj.pose.bones[n].rotation_mode == "QUATERNION" for n in names)
     assert obj.pose.bones["neck_mid"].rotation_mode == "XYZ"
 
