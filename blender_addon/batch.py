@@ -74,6 +74,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--template-rig", action="store_true",
                    help="use the skeleton template's rig instead of one fitted to the motion")  # fmt: skip
     p.add_argument("--usd-y-up", action="store_true", help="write USD files with Y up")
+    exact = ("location keys on every bone whose length varies in the clip (default: rotations on the rig's "
+             "fixed skeleton, root location only, as FBX importers and game engines read)")  # fmt: skip
+    p.add_argument("--exact-joints", action="store_true", help=exact)
     return p
 
 
@@ -163,7 +166,8 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
     scene = bpy.context.scene
     rest = None if args.template_rig else posemath.fit_rest_joints(joints)
     obj = build_rig(scene, rest, name="SMPL22")
-    keyed = key_motion(obj, joints, name=name, scene=scene, in_place=args.in_place, report=report)
+    keyed = key_motion(obj, joints, name=name, scene=scene, in_place=args.in_place, exact_joints=args.exact_joints,
+                       report=report)  # fmt: skip
     for path in args.export:
         if len(keyed.actions) == 1:
             written.append(export.export_motion(obj, path, scene=scene, y_up=args.usd_y_up, report=report))

@@ -243,23 +243,28 @@ class SolvedMotion:
 
 
 def solve_motion(
-    obj: bpy.types.Object, joints: np.ndarray, *, in_place: bool = False, location_tolerance: float = 1e-4
-) -> SolvedMotion:
+    obj: bpy.types.Object, joints: np.ndarray, *, in_place: bool = False, location_tolerance: float = 1e-4,
+    exact_joints: bool = True,
+) -> SolvedMotion:  # fmt: skip
     """Solve ``joints`` ((S, T, 22, 3) or (T, 22, 3), metres, Y up) for armature ``obj``.
 
     The joints are relative to the armature object: its location and rotation place the
     motion (a rig at the origin reproduces them in world space).
 
-    Bones whose head would miss its joint by more than ``location_tolerance`` metres with
-    rotations alone (a rig whose proportions differ from the motion's) are marked for
-    location keys, so the evaluated pose reproduces the joints.
+    ``exact_joints``: bones whose head would miss its joint by more than ``location_tolerance``
+    metres with rotations alone (a rig whose proportions differ from the motion's, or a
+    generated clip whose bone lengths vary) are marked for location keys, so the evaluated
+    pose reproduces the joints. Without it only the root is located: a rotation animation
+    on the rig's fixed skeleton, which other tools read (FBX importers and game engines
+    drop per-bone location keys), at the cost of the bone-length differences.
     """
     joints = pm.check_joints(joints)
     if in_place:
         joints = pm.in_place(joints)
     rest = rest_pose_of(obj)
     pose = pm.solve_pose(_armature_space(obj, joints, rest), rest)
-    loc_bones = [[j for j in range(1, pm.NUM_JOINTS) if pose.residual[s, j] > location_tolerance]
+    tolerance = location_tolerance if exact_joints else np.inf
+    loc_bones = [[j for j in range(1, pm.NUM_JOINTS) if pose.residual[s, j] > tolerance]
                  for s in range(joints.shape[0])]  # fmt: skip
     return SolvedMotion(pose, loc_bones)
 
@@ -275,6 +280,7 @@ def key_motion(
     in_place: bool = False,
     fit_scene: bool = True,
     location_tolerance: float = 1e-4,
+    exact_joints: bool = True,
     exact_handles: bool = False,
     metadata: dict[str, object] | None = None,
     report: Callable[..., object] | None = None,
@@ -287,7 +293,8 @@ def key_motion(
     """
     if not name.strip():
         raise ValueError("name: must not be empty (actions are named after the prompt)")
-    solved = solve_motion(obj, joints, in_place=in_place, location_tolerance=location_tolerance)
+    solved = solve_motion(obj, joints, in_place=in_place, location_tolerance=location_tolerance,
+                          exact_joints=exact_joints)  # fmt: skip
     return write_motion(obj, solved, name=name, scene=scene, frame_start=frame_start, active=active,
                         fit_scene=fit_scene, exact_handles=exact_handles, metadata=metadata, report=report)  # fmt: skip
 

@@ -53,7 +53,7 @@ def _keyer(context: bpy.types.Context):
 
     def key(obj, joints, **kw):
         if is_smpl_rig(obj):
-            return key_motion(obj, joints, **kw)
+            return key_motion(obj, joints, exact_joints=s.exact_joints, **kw)
         return retarget_motion(obj, joints, mapping=bone_mapping(s), foot_lock=s.foot_lock, **kw)
 
     return key

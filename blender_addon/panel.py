@@ -83,6 +83,7 @@ class MDD_PT_main(bpy.types.Panel):
             for item in s.bone_map:
                 box.prop_search(item, "bone", s.target.data, "bones", text=item.joint)
         layout.prop(s, "in_place")
+        layout.prop(s, "exact_joints")
         run = modal.active()
         if run is None:
             layout.operator("mdd.generate", icon="PLAY")

@@ -94,6 +94,11 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
         description="Armature to animate; leave empty to create an SMPL-22 rig",
     )  # fmt: skip
     in_place: BoolProperty(name="In place", description="Remove the horizontal root motion", default=False)
+    exact_joints: BoolProperty(
+        name="Exact joints", default=True,
+        description="SMPL-22 rig: location keys on bones whose length varies in the clip, so every joint is exact; "
+                    "off: rotations on the rig's fixed skeleton (root location only), as other tools read them",
+    )  # fmt: skip
     proxy_mesh: BoolProperty(name="Proxy mesh", description="Give a created SMPL-22 rig a skinned body mesh",
                              default=False)  # fmt: skip
     preset: EnumProperty(
