@@ -69,6 +69,7 @@ class _Undo:
     actions: list[bpy.types.Action] = field(default_factory=list)
     tracks: list[bpy.types.NlaTrack] = field(default_factory=list)
     rotation_modes: dict[str, str] = field(default_factory=dict)  # bones switched to QUATERNION
+    locations: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # stale locations zeroed
 
     @classmethod
     def capture(cls, obj: bpy.types.Object, scene: bpy.types.Scene) -> _Undo:
@@ -88,6 +89,8 @@ class _Undo:
     def rollback(self) -> None:
         for bone, mode in self.rotation_modes.items():
             self.obj.pose.bones[bone].rotation_mode = mode
+        for bone, loc in self.locations.items():
+            self.obj.pose.bones[bone].location = loc
         ad = self.obj.animation_data
         if ad is not None:
             for tr in reversed(self.tracks):
@@ -341,6 +344,12 @@ def write_motion(
             if pb.rotation_mode != "QUATERNION":
                 undo.rotation_modes[bone] = pb.rotation_mode
                 pb.rotation_mode = "QUATERNION"
+        located = {solved.bone_names[j] for bones in loc_bones for j in (pm.PELVIS, *bones)}
+        for bone in set(solved.bone_names) - located:  # an unkeyed location (an earlier exact keying's last
+            pb = obj.pose.bones[bone]  # frame) would stay on the bone and offset the rotations
+            if any(pb.location):
+                undo.locations[bone] = tuple(pb.location)
+                pb.location = (0.0, 0.0, 0.0)
         ad = obj.animation_data or obj.animation_data_create()
         if ad.action is not None and "mdd_batch" not in ad.action:
             undo.tracks.append(_stash(ad, ad.action, frame_start))
