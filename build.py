@@ -199,7 +199,9 @@ def cmd_addon(args: list[str]) -> int:
         stage = Path(tmp) / "stage"
         shutil.copytree(source, stage, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         (stage / "vendor" / "mdd_core").mkdir(parents=True)
-        for name in ("__init__.py", "skeleton.py"):  # numpy only; nothing else of mdd_core runs inside Blender
+        (stage / "vendor" / "mdd_core" / "export").mkdir()
+        for name in ("__init__.py", "skeleton.py", "rotation.py", "config.py", "errors.py", "export/__init__.py",
+                     "export/joint_rotations.py", "export/bvh.py"):  # numpy only: the SMPL-22 rig, the BVH writer
             shutil.copy2(ROOT / "mdd_core" / name, stage / "vendor" / "mdd_core" / name)
         shutil.copytree(ROOT / "assets" / "skeleton", stage / "vendor" / "assets" / "skeleton")
         built = Path(tmp) / target.name

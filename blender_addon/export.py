@@ -1,4 +1,4 @@
-"""Export an animated armature with Blender's own BVH, FBX and USD exporters (BLENDER.md §7).
+"""Export an animated armature: FBX and USD with Blender's exporters (BLENDER.md §7), BVH as the CLI writes it.
 
 Each export writes to a temporary file next to the target and renames it, so a failed
 export leaves no half-written file. The selection, active object, frame range, current
@@ -14,8 +14,11 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import bpy
+import numpy as np
 
+from . import posemath as pm
 from .keying import activate_sample
+from .rig import is_smpl_rig
 
 __all__ = ["FORMATS", "export_motion", "format_of"]
 
@@ -68,16 +71,58 @@ def _exporting(obj: bpy.types.Object, scene: bpy.types.Scene, frames: tuple[int,
         scene.frame_set(old[2])
 
 
+def smpl_bones(obj: bpy.types.Object) -> list[str]:
+    """The armature's bone for each SMPL-22 joint: its own names on an SMPL-22 rig, else the best preset's.
+
+    ValueError (one line, naming the missing joints) when the bones cannot all be matched.
+    """
+    if is_smpl_rig(obj):
+        return list(pm.JOINT_NAMES)
+    from .retarget import guess_mapping, mapped_rest_pose
+
+    _, mapping = guess_mapping(obj)
+    mapped_rest_pose(obj, mapping)  # raises for a mapping that misses joints or breaks the hierarchy
+    return [mapping[j] for j in pm.JOINT_NAMES]
+
+
+def _world_heads(obj: bpy.types.Object, scene: bpy.types.Scene, bones: list[str], frames: range) -> np.ndarray:
+    """World heads (T, 22, 3), Y-up metres, of ``bones`` in the evaluated pose at ``frames``."""
+    out = np.zeros((len(frames), len(bones), 3))
+    for t, f in enumerate(frames):
+        scene.frame_set(f)
+        ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        mw = np.array(ev.matrix_world)
+        out[t] = np.array([ev.pose.bones[b].head for b in bones]) @ mw[:3, :3].T + mw[:3, 3]
+    return pm.from_blender(out)
+
+
+def _write_bvh(obj: bpy.types.Object, scene: bpy.types.Scene, tmp: str, frames: tuple[int, int]) -> None:
+    """The CLI's BVH (``mdd_core.export.bvh``: Y up, centimetres, SMPL-22 hierarchy) of the evaluated pose.
+
+    Blender's own BVH exporter writes armature space (Z up for Blender rigs, metres), which
+    BVH readers, Blender's importer at its defaults included, lay on its back. The rig's
+    rest (world, Y up) gives the OFFSETs, so a rig keyed with rotations only is reproduced exactly.
+    """
+    from mdd_core.export.bvh import format_bvh
+
+    bones = smpl_bones(obj)
+    mw = np.array(obj.matrix_world)
+    rest = pm.from_blender(np.array([obj.data.bones[b].head_local for b in bones]) @ mw[:3, :3].T + mw[:3, 3])
+    joints = _world_heads(obj, scene, bones, range(frames[0], frames[1] + 1))
+    fps = scene.render.fps / scene.render.fps_base
+    text, _ = format_bvh(joints, fps, rest=rest, units="cm")
+    Path(tmp).write_text(text, encoding="utf-8")
+
+
 def _write(kind: str, tmp: str, frames: tuple[int, int], y_up: bool) -> None:
-    if kind == "BVH":
-        result = bpy.ops.export_anim.bvh(
-            filepath=tmp, frame_start=frames[0], frame_end=frames[1], rotate_mode="NATIVE",
-            root_transform_only=False, global_scale=1.0,
-        )  # fmt: skip
-    elif kind == "FBX":
+    if kind == "FBX":
+        # The active sample is the one unmuted NLA strip (``_exporting``): exported strip by strip, its first
+        # frame is FBX time 0, which Blender's importer (anim_offset 1) and engines read as frame 1, not 2.
+        ad = bpy.context.view_layer.objects.active.animation_data
+        strips = ad is not None and any(not tr.mute and len(tr.strips) for tr in ad.nla_tracks)
         result = bpy.ops.export_scene.fbx(
             filepath=tmp, use_selection=True, object_types={"ARMATURE"}, bake_anim=True,
-            bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False, bake_anim_step=1.0,
+            bake_anim_use_all_actions=False, bake_anim_use_nla_strips=bool(strips), bake_anim_step=1.0,
             bake_anim_simplify_factor=0.0, bake_anim_force_startend_keying=True, add_leaf_bones=False,
         )  # fmt: skip
     else:
@@ -107,7 +152,7 @@ def export_motion(
 
     ``frame_range`` defaults to the scene's; ``sample`` (an action from ``key_motion``)
     exports that sample instead of the one shown. ``y_up`` writes USD with Y up (BVH is
-    always in Blender's axes, FBX always Y up). USD files carry 20 time codes per second
+    always Y up in centimetres, as the CLI writes it; FBX always Y up). USD files carry 20 time codes per second
     when the scene runs at 20 fps.
     """
     scene = scene or bpy.context.scene
@@ -123,7 +168,10 @@ def export_motion(
     tmp = out.with_name(f".{out.stem}.tmp-{uuid.uuid4().hex[:8]}{out.suffix}")
     try:
         with _exporting(obj, scene, (int(frames[0]), int(frames[1])), sample):
-            _write(kind, str(tmp), frames, y_up)
+            if kind == "BVH":
+                _write_bvh(obj, scene, str(tmp), (int(frames[0]), int(frames[1])))
+            else:
+                _write(kind, str(tmp), frames, y_up)
         if not tmp.is_file() or tmp.stat().st_size == 0:
             raise RuntimeError(f"{out}: Blender's {kind} exporter wrote nothing")
         os.replace(tmp, out)

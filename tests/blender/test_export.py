@@ -28,15 +28,18 @@ def _imported(before: set[str]) -> bpy.types.Object:
     return new[0]
 
 
-def test_bvh_round_trip(keyed, tmp_path):
+def test_bvh_round_trip_through_blenders_importer_at_its_defaults(keyed, tmp_path):
+    """Y up, centimetres, as the CLI writes it: upright at the importer's defaults (1 unit per cm), no frame shift."""
     obj, _, samples = keyed
     path = export.export_motion(obj, tmp_path / "jump.bvh")
     assert path.stat().st_size > 0 and list(tmp_path.iterdir()) == [path]
+    text = path.read_text()
+    assert text.startswith("HIERARCHY\nROOT pelvis") and "Frame Time: 0.05000000" in text
     before = set(bpy.data.objects.keys())
-    assert bpy.ops.import_anim.bvh(filepath=str(path), axis_forward="Y", axis_up="Z", update_scene_fps=True,
-                                   update_scene_duration=True) == {"FINISHED"}  # fmt: skip
-    got = evaluated_joints(_imported(before), [1, 20, 60])
-    assert np.linalg.norm(got - samples[0][[0, 19, 59]], axis=-1).max() < 1e-4
+    assert bpy.ops.import_anim.bvh(filepath=str(path)) == {"FINISHED"}
+    frames = [1, 20, 60, len(samples[0])]
+    got = evaluated_joints(_imported(before), frames) / 100.0  # centimetres read as Blender units
+    assert np.linalg.norm(got - samples[0][[f - 1 for f in frames]], axis=-1).max() < 1e-4
 
 
 def test_fbx_round_trip_of_a_chosen_sample(keyed, tmp_path):
@@ -44,11 +47,12 @@ def test_fbx_round_trip_of_a_chosen_sample(keyed, tmp_path):
     path = export.export_motion(obj, tmp_path / "jump.fbx", sample=km.actions[1])
     assert obj.animation_data.action == km.actions[0]  # the shown sample is restored
     before = set(bpy.data.objects.keys())
-    assert bpy.ops.import_scene.fbx(filepath=str(path), anim_offset=0.0) == {"FINISHED"}
+    assert bpy.ops.import_scene.fbx(filepath=str(path)) == {"FINISHED"}  # defaults: anim_offset 1, no frame shift
     imp = _imported(before)
     assert len(imp.data.bones) == 22
-    got = evaluated_joints(imp, [1, 30, 60])
-    assert np.linalg.norm(got - samples[1][[0, 29, 59]], axis=-1).max() < 1e-4
+    frames = [1, 30, 60, len(samples[1])]
+    got = evaluated_joints(imp, frames)
+    assert np.linalg.norm(got - samples[1][[f - 1 for f in frames]], axis=-1).max() < 1e-4
 
 
 @pytest.mark.parametrize(("suffix", "y_up"), [(".usda", False), (".usdc", True)])
