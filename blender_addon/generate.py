@@ -390,7 +390,7 @@ def generate_into_scene(
         for marker in reversed(markers):
             scene.timeline_markers.remove(marker)
         if created is not None:
-            from blender_addon.rig import remove_rig  # also removes a proxy mesh, should one be added
+            from .rig import remove_rig  # also removes a proxy mesh, should one be added
 
             remove_rig(created)
         raise

@@ -52,6 +52,38 @@ json.dump(res, open(out, "w"))
 """
 
 
+INSTALL_AND_FAIL = r"""
+import json, sys
+zip_path, model, out = sys.argv[1:4]
+is_editable = lambda f: getattr(f, "__module__", "").startswith("__editable__")  # as INSTALL_AND_GENERATE
+sys.meta_path[:] = [f for f in sys.meta_path if not is_editable(f)]
+sys.path_hooks[:] = [h for h in sys.path_hooks if not is_editable(h)]
+sys.path_importer_cache.clear()
+import os
+os.environ["PYTHONPATH"] = sys.argv[4]  # the worker (a child process) runs the checkout the zip was built from
+import bpy, addon_utils
+res = {"install": sorted(bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                                                   enable_on_install=True))}
+mod = "bl_ext.user_default.mdd_motion"
+import importlib
+keying = importlib.import_module(mod + ".keying")
+res["keying_module"] = keying.__name__
+prefs = bpy.context.preferences.addons[mod].preferences
+prefs.model_dir, prefs.worker_python = model, sys.executable
+s = bpy.context.scene.mdd
+s.prompt, s.length_unit, s.length_frames, s.samples, s.steps, s.seed = "a person jumps", "FRAMES", 40, 1, 2, 1
+def boom(*args, **kwargs):
+    raise RuntimeError("injected keying failure")
+keying._fill_action = boom  # fails after Generate built its rig, inside the installed package
+before = sorted(o.name for o in bpy.data.objects)
+res["generate"] = sorted(bpy.ops.mdd.generate())
+res["objects_before"], res["objects_after"] = before, sorted(o.name for o in bpy.data.objects)
+res["armatures"], res["actions"] = len(bpy.data.armatures), sorted(a.name for a in bpy.data.actions)
+res["target"] = s.target.name if s.target else None
+json.dump(res, open(out, "w"))
+"""
+
+
 @pytest.fixture(scope="module")
 def addon_zip(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("dist")
@@ -122,3 +154,35 @@ def test_the_rig_reads_the_template_mdd_core_uses():
     assert rig.template_file() == DEFAULT_TARGET_SKELETON["t2m"].resolve()
     expected = pm.tpose_rest_joints(pm.bone_lengths(default_target_joints()))
     np.testing.assert_array_equal(rig.template_rest_joints(), expected)
+
+
+def test_installed_extension_rolls_back_a_failure_after_the_rig_was_built(addon_zip, tiny_model, tmp_path):
+    """Generate through the installed module (bl_ext.user_default.mdd_motion): keying fails after the new rig
+    exists; the rig goes, the error is the failure itself (no ModuleNotFoundError from a checkout-name import)."""
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"), OMP_NUM_THREADS="1",
+               HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1")  # fmt: skip
+    env.pop("PYTHONPATH", None)
+    script = tmp_path / "install_and_fail.py"
+    script.write_text(INSTALL_AND_FAIL)
+    args = [sys.executable, str(script), str(addon_zip), str(tiny_model), str(tmp_path / "r.json"), str(ROOT)]
+    done = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert res["install"] == ["FINISHED"] and res["keying_module"] == "bl_ext.user_default.mdd_motion.keying"
+    assert res["generate"] == ["CANCELLED"]
+    assert res["objects_after"] == res["objects_before"] and res["armatures"] == 0 and res["actions"] == []
+    assert res["target"] is None
+    log = done.stdout + done.stderr
+    assert "injected keying failure" in log and "ModuleNotFoundError" not in log and "No module named" not in log
+
+
+def test_addon_modules_import_each_other_relatively():
+    """Inside the add-on, sibling modules are imported relatively: the installed package is not ``blender_addon``."""
+    import re
+
+    for path in sorted((ROOT / "blender_addon").glob("*.py")):
+        code = [line for line in path.read_text().splitlines() if not line.lstrip().startswith("#")]
+        absolute = [line.strip() for line in code if re.match(r"\s*(from|import) blender_addon\b", line)]
+        if path.name == "batch.py":  # its ``python -m`` bootstrap, before the package is known
+            absolute = [line for line in absolute if line != "from blender_addon.batch import main"]
+        assert absolute == [], f"{path.name}: {absolute}"
