@@ -38,7 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mdd_core.evaluation.physics import accelerations, jitter  # noqa: E402
 from mdd_core.representation import features_to_joints  # noqa: E402
-from mdd_core.timeline import DECODE_MODES, decode_timeline, generate_timeline, plan_windows, timeline_seams  # noqa: E402
+from mdd_core.request import GenerationRequest  # noqa: E402
+from mdd_core.timeline import DECODE_MODES, decode_timeline, plan_windows, run_request, timeline_seams  # noqa: E402
 
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "assets" / "default_model"
 TIMELINE = [("a person walks forward", 10.0), ("a person jumps", 5.0), ("a person sits down", 15.0)]
@@ -108,8 +109,9 @@ def generation(args: argparse.Namespace) -> None:
           f"seed {args.seed}, device {args.device}")
     for overlap in args.overlaps:
         start = time.perf_counter()
-        out = generate_timeline(pipe, TIMELINE, samples=args.samples, steps=steps, seed=args.seed,
-                                overlap_tokens=overlap)
+        request = GenerationRequest.from_segments(TIMELINE, limits=pipe.limits, samples=args.samples, steps=steps,
+                                                  seed=args.seed, overlap=overlap)
+        out = run_request(pipe, request)
         elapsed = time.perf_counter() - start
         for mode in DECODE_MODES:
             features = out.features if mode == "whole" else decode_timeline(pipe.vq_vae, out.windows,

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from . import placement
 from . import posemath as pm
 from .rig import rest_pose_of
 
@@ -68,6 +69,7 @@ class _Undo:
     actions: list[bpy.types.Action] = field(default_factory=list)
     tracks: list[bpy.types.NlaTrack] = field(default_factory=list)
     rotation_modes: dict[str, str] = field(default_factory=dict)  # bones switched to QUATERNION
+    locations: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # stale locations zeroed
 
     @classmethod
     def capture(cls, obj: bpy.types.Object, scene: bpy.types.Scene) -> _Undo:
@@ -87,6 +89,8 @@ class _Undo:
     def rollback(self) -> None:
         for bone, mode in self.rotation_modes.items():
             self.obj.pose.bones[bone].rotation_mode = mode
+        for bone, loc in self.locations.items():
+            self.obj.pose.bones[bone].location = loc
         ad = self.obj.animation_data
         if ad is not None:
             for tr in reversed(self.tracks):
@@ -218,16 +222,14 @@ def _stash(ad: bpy.types.AnimData, action: bpy.types.Action, start: int) -> bpy.
     return tr
 
 
-def _armature_space(obj: bpy.types.Object, joints_y: np.ndarray) -> np.ndarray:
+def _armature_space(obj: bpy.types.Object, joints_y: np.ndarray, rest: pm.RestPose) -> np.ndarray:
     """Y-up joints in metres, relative to ``obj`` -> its armature space (Blender axes).
 
-    The object's location and rotation place the motion; its scale is undone, so a rig
-    imported in centimetres (object scale 0.01) still moves in metres.
+    The motion stands upright in world space, placed at the object's origin and turned to
+    face where the rig faces (``placement``); the object's rotation, scale (a rig in
+    centimetres has scale 0.01) and parents are undone, so the motion still moves in metres.
     """
-    scale = np.array(obj.matrix_world.to_scale())
-    if np.any(np.abs(scale) < 1e-12):
-        raise ValueError(f"object {obj.name!r}: has a zero scale")
-    return pm.to_blender(joints_y) / scale
+    return placement.armature_motion(joints_y, np.array(obj.matrix_world), rest.heads)
 
 
 @dataclass(frozen=True)
@@ -244,22 +246,28 @@ class SolvedMotion:
 
 
 def solve_motion(
-    obj: bpy.types.Object, joints: np.ndarray, *, in_place: bool = False, location_tolerance: float = 1e-4
-) -> SolvedMotion:
+    obj: bpy.types.Object, joints: np.ndarray, *, in_place: bool = False, location_tolerance: float = 1e-4,
+    exact_joints: bool = True,
+) -> SolvedMotion:  # fmt: skip
     """Solve ``joints`` ((S, T, 22, 3) or (T, 22, 3), metres, Y up) for armature ``obj``.
 
     The joints are relative to the armature object: its location and rotation place the
     motion (a rig at the origin reproduces them in world space).
 
-    Bones whose head would miss its joint by more than ``location_tolerance`` metres with
-    rotations alone (a rig whose proportions differ from the motion's) are marked for
-    location keys, so the evaluated pose reproduces the joints.
+    ``exact_joints``: bones whose head would miss its joint by more than ``location_tolerance``
+    metres with rotations alone (a rig whose proportions differ from the motion's, or a
+    generated clip whose bone lengths vary) are marked for location keys, so the evaluated
+    pose reproduces the joints. Without it only the root is located: a rotation animation
+    on the rig's fixed skeleton, which other tools read (FBX importers and game engines
+    drop per-bone location keys), at the cost of the bone-length differences.
     """
     joints = pm.check_joints(joints)
     if in_place:
         joints = pm.in_place(joints)
-    pose = pm.solve_pose(_armature_space(obj, joints), rest_pose_of(obj))
-    loc_bones = [[j for j in range(1, pm.NUM_JOINTS) if pose.residual[s, j] > location_tolerance]
+    rest = rest_pose_of(obj)
+    pose = pm.solve_pose(_armature_space(obj, joints, rest), rest)
+    tolerance = location_tolerance if exact_joints else np.inf
+    loc_bones = [[j for j in range(1, pm.NUM_JOINTS) if pose.residual[s, j] > tolerance]
                  for s in range(joints.shape[0])]  # fmt: skip
     return SolvedMotion(pose, loc_bones)
 
@@ -275,6 +283,7 @@ def key_motion(
     in_place: bool = False,
     fit_scene: bool = True,
     location_tolerance: float = 1e-4,
+    exact_joints: bool = True,
     exact_handles: bool = False,
     metadata: dict[str, object] | None = None,
     report: Callable[..., object] | None = None,
@@ -287,7 +296,8 @@ def key_motion(
     """
     if not name.strip():
         raise ValueError("name: must not be empty (actions are named after the prompt)")
-    solved = solve_motion(obj, joints, in_place=in_place, location_tolerance=location_tolerance)
+    solved = solve_motion(obj, joints, in_place=in_place, location_tolerance=location_tolerance,
+                          exact_joints=exact_joints)  # fmt: skip
     return write_motion(obj, solved, name=name, scene=scene, frame_start=frame_start, active=active,
                         fit_scene=fit_scene, exact_handles=exact_handles, metadata=metadata, report=report)  # fmt: skip
 
@@ -334,6 +344,12 @@ def write_motion(
             if pb.rotation_mode != "QUATERNION":
                 undo.rotation_modes[bone] = pb.rotation_mode
                 pb.rotation_mode = "QUATERNION"
+        located = {solved.bone_names[j] for bones in loc_bones for j in (pm.PELVIS, *bones)}
+        for bone in set(solved.bone_names) - located:  # an unkeyed location (an earlier exact keying's last
+            pb = obj.pose.bones[bone]  # frame) would stay on the bone and offset the rotations
+            if any(pb.location):
+                undo.locations[bone] = tuple(pb.location)
+                pb.location = (0.0, 0.0, 0.0)
         ad = obj.animation_data or obj.animation_data_create()
         if ad.action is not None and "mdd_batch" not in ad.action:
             undo.tracks.append(_stash(ad, ad.action, frame_start))

@@ -2,7 +2,8 @@
 
 The mapping (SMPL joint -> bone) comes from a preset (Mixamo, Rigify metarig names) or
 the user; ``retarget_math.check_mapping`` names whatever is missing. The target keeps
-its proportions: rotations follow the motion, the root path is scaled by leg length, and
+its proportions: rotations follow the motion, the root path is scaled by leg length, the
+motion is placed upright in world space whatever the object's transform (``placement``), and
 feet in contact are pinned (``retarget_math``). Keys, actions, NLA tracks and the
 undo-on-failure are those of ``keying.write_motion``; only the pelvis gets location keys.
 """
@@ -14,9 +15,11 @@ from collections.abc import Callable, Mapping
 import bpy
 import numpy as np
 
+from . import control_rig as cr
+from . import placement
 from . import posemath as pm
 from . import retarget_math as rm
-from .keying import KeyedMotion, SolvedMotion, _armature_space, write_motion
+from .keying import KeyedMotion, SolvedMotion, write_motion
 
 __all__ = ["guess_mapping", "mapped_rest_pose", "retarget_motion"]
 
@@ -25,13 +28,27 @@ def guess_mapping(obj: bpy.types.Object, preset: str = "AUTO") -> tuple[str, dic
     """(preset, SMPL joint -> bone) found among ``obj``'s bones; joints without a match are left out."""
     if obj is None or obj.type != "ARMATURE":
         raise ValueError(f"object {getattr(obj, 'name', obj)!r}: not an armature")
-    return rm.match_preset(obj.data.bones.keys(), preset)
+    names = obj.data.bones.keys()
+    if preset in ("AUTO", "RIGIFY_RIG") and cr.is_rigify_rig(names):
+        return "RIGIFY_RIG", dict(cr.RIGIFY_DEFORM)  # keys go on its FK controls (``control_rig``)
+    if preset == "RIGIFY_RIG":
+        return preset, {j: b for j, b in cr.RIGIFY_DEFORM.items() if b in names}
+    return rm.match_preset(names, preset)
+
+
+def _is_control_rig(obj: bpy.types.Object, mapping: Mapping[str, str]) -> bool:
+    """A generated Rigify rig mapped through its ORG bones: keys go on its FK controls."""
+    return dict(mapping) == cr.RIGIFY_DEFORM and cr.is_rigify_rig(obj.data.bones.keys())
 
 
 def mapped_rest_pose(obj: bpy.types.Object, mapping: Mapping[str, str]) -> pm.RestPose:
     """The rest (armature space) of the mapped bones in SMPL order; ValueError for a bad mapping."""
     bones = obj.data.bones
-    rm.check_mapping(mapping, {b.name: (b.parent.name if b.parent else None) for b in bones})
+    parents = {b.name: (b.parent.name if b.parent else None) for b in bones}
+    if _is_control_rig(obj, mapping):  # ORG bones hang from tweak/MCH bones: the SMPL order is Rigify's own
+        parents.update({mapping[j]: (mapping[pm.JOINT_NAMES[p]] if p >= 0 else None)
+                        for j, p in zip(pm.JOINT_NAMES, pm.PARENTS, strict=True)})  # fmt: skip
+    rm.check_mapping(mapping, parents)
     heads = np.zeros((pm.NUM_JOINTS, 3))
     rots = np.zeros((pm.NUM_JOINTS, 3, 3))
     for j, joint in enumerate(pm.JOINT_NAMES):
@@ -69,8 +86,9 @@ def retarget_motion(
     joints = pm.check_joints(joints)
     if in_place:
         joints = pm.in_place(joints)
-    motion = _armature_space(obj, joints)
-    scale = rm.leg_length(rest.heads) / rm.leg_length(motion)
+    matrix_world = np.array(obj.matrix_world)
+    scale = placement.leg_scale(rest.heads, matrix_world, joints)  # world units: object scale and parents count
+    motion = placement.armature_motion(joints, matrix_world, rest.heads, scale=scale)
     if not foot_lock:
         contacts = None
     elif contacts is None:
@@ -81,9 +99,30 @@ def retarget_motion(
         if contacts.shape != (*joints.shape[:2], 2):
             raise ValueError(f"contacts: expected ({joints.shape[0]}, {joints.shape[1]}, 2) left/right flags, "
                              f"got {contacts.shape}")  # fmt: skip
-    positions = rm.retarget_positions(motion, rest, root_scale=scale, contacts=contacts)
-    pose = pm.solve_pose(positions, rest)
-    solved = SolvedMotion(pose, [[] for _ in range(len(joints))], tuple(mapping[j] for j in pm.JOINT_NAMES))
+    lin = matrix_world[:3, :3]
+    floor = (lin.T @ np.array([0.0, 0.0, 1.0]), np.linalg.solve(lin, [0.0, 0.0, 1.0]))  # world Z, in armature space
+    positions = rm.retarget_positions(motion, rest, root_scale=1.0, contacts=contacts, floor=floor)
+    no_locations: list[list[int]] = [[] for _ in range(len(joints))]
+    if _is_control_rig(obj, mapping):
+        specs = cr.RIGIFY_CONTROLS
+        rests = np.array([np.array(obj.data.bones[c.bone].matrix_local) for c in specs])
+        pose = cr.control_channels(cr.body_transforms(positions, rest), rests, specs)
+        solved = SolvedMotion(pose, no_locations, tuple(c.bone for c in specs))
+    else:
+        specs = ()
+        pose = pm.solve_pose(positions, rest)
+        solved = SolvedMotion(pose, no_locations, tuple(mapping[j] for j in pm.JOINT_NAMES))
     meta = {"root_scale": scale, **(metadata or {})}
     keyed = write_motion(obj, solved, name=name, scene=scene, active=active, metadata=meta, report=report)
+    if specs:
+        _set_switches(obj, cr.RIGIFY_SWITCHES)
     return keyed
+
+
+def _set_switches(obj: bpy.types.Object, switches: tuple[tuple[str, str, float], ...]) -> None:
+    """Set a control rig's custom-property switches (IK/FK, follow) that the solved keys assume."""
+    for bone, prop, value in switches:
+        pb = obj.pose.bones.get(bone)
+        if pb is not None and prop in pb.keys():
+            pb[prop] = value
+    obj.update_tag()
