@@ -2,6 +2,7 @@
 
     python -m blender_addon.batch --prompt "a person walks forward" --length 4 --samples 3 --out scene.blend
     python -m blender_addon.batch --joints motion.npy --out scene.blend --export clip.fbx
+    python -m blender_addon.batch --prompt "a person waves" --target character.fbx --out scene.blend --export out.fbx
     blender --background --factory-startup --python-exit-code 1 --python blender_addon/batch.py -- \
         --prompt "a person jumps" --worker-python .venv/bin/python --out scene.blend --export clip.usdc
 
@@ -13,7 +14,15 @@ the ``bpy`` module), else through the worker run by ``--worker-python``. Keying 
 ``--joints`` holds (T, 22, 3) or (S, T, 22, 3) positions (metres, Y up, 20 fps). With
 several samples, each ``--export`` writes one file per sample, ``<stem>_<k><ext>``;
 ``--save-joints`` writes all samples' joints as one (S, T, 22, 3) ``.npy``. Exit status 0 on
-success; 2 with one line on stderr for a bad input or a failed step.
+success; 2 with one line on stderr for a bad input or a failed step, and then no file is
+written (each goes to a temporary name first and all are renamed at the end).
+
+``--target`` keys the user's character instead of a new SMPL-22 rig: a .fbx or .glb/.gltf read
+by Blender's importer at its defaults, or a .blend whose objects are appended. Its armature
+(the only one, or ``--armature NAME``) is retargeted as the panel does (``retarget.motion_keyer``:
+the best bone-name preset, foot lock unless ``--no-foot-lock``); the file's armature is checked
+before any generation. ``--replace`` removes the samples this add-on keyed on it earlier (a .blend
+from an earlier run), once the new ones are keyed.
 """
 
 from __future__ import annotations
@@ -35,10 +44,14 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import export, posemath  # noqa: E402
-from .keying import key_motion  # noqa: E402
-from .rig import build_rig  # noqa: E402
+from .keying import replace_samples  # noqa: E402
+from .retarget import check_target, motion_keyer  # noqa: E402
+from .rig import build_rig, is_smpl_rig  # noqa: E402
 
-__all__ = ["main", "run", "script_args", "request_of", "generate_joints"]
+__all__ = ["main", "run", "script_args", "request_of", "generate_joints", "import_character", "pick_armature",
+           "CHARACTER_FORMATS"]  # fmt: skip
+
+CHARACTER_FORMATS = {".fbx": "FBX", ".glb": "glTF", ".gltf": "glTF", ".blend": "blend"}
 
 GENERATION_FLAGS = ("model", "length", "frames", "scale", "steps", "worker_python")  # besides --samples, --seed
 
@@ -74,6 +87,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--in-place", action="store_true", help="remove the horizontal root motion")
     p.add_argument("--template-rig", action="store_true",
                    help="use the skeleton template's rig instead of one fitted to the motion")  # fmt: skip
+    p.add_argument("--target", type=Path,
+                   help="key this character (.fbx, .glb, .gltf or .blend) instead of a new SMPL-22 rig")  # fmt: skip
+    p.add_argument("--armature", help="the --target file's armature object to key (needed when it has several)")
+    p.add_argument("--no-foot-lock", action="store_true", help="--target: do not pin the feet in contact")
+    p.add_argument("--replace", action="store_true",
+                   help="--target: remove the samples this add-on keyed on it before (default: add beside them)")
     p.add_argument("--usd-y-up", action="store_true", help="write USD files with Y up")
     exact = ("location keys on every bone whose length varies in the clip (default: rotations on the rig's "
              "fixed skeleton, root location only, as FBX importers and game engines read)")  # fmt: skip
@@ -82,16 +101,76 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _save_blend(path: Path) -> None:
-    if path.suffix.lower() != ".blend":
-        raise ValueError(f"--out {path}: expected a .blend file")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"--out {path}: folder {path.parent} does not exist")
-    tmp = path.with_name(f".{path.stem}.tmp-{uuid.uuid4().hex[:8]}.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True, compress=False)
+
+
+def _one_line(err: BaseException) -> str:
+    """An importer's error in one line: Blender's operator errors end with the Python error's own line."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    return (lines[-1] if lines else type(err).__name__).removeprefix("Error: ")
+
+
+def import_character(path: Path) -> list[bpy.types.Object]:
+    """The objects ``path`` adds to the scene: Blender's FBX or glTF importer at its defaults, or a .blend's objects
+    appended; ValueError/OSError in one line naming ``--target`` for a missing, unreadable or foreign file."""
+    kind = CHARACTER_FORMATS.get(path.suffix.lower())
+    if kind is None:
+        raise ValueError(f"--target {path}: expected a {', '.join(CHARACTER_FORMATS)} file")
+    if not path.is_file():
+        raise FileNotFoundError(f"--target {path}: no such file")
     try:
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+        with path.open("rb") as f:
+            f.read(1)
+    except OSError as err:
+        raise OSError(f"--target {path}: cannot read it ({err.strerror})") from None
+    scene = bpy.context.scene
+    before = set(bpy.data.objects.keys())
+    try:
+        if kind == "blend":
+            with bpy.data.libraries.load(str(path), link=False) as (source, dest):
+                dest.objects = list(source.objects)
+            for obj in dest.objects:  # appended objects are in no scene until linked
+                if obj is not None and obj.name not in scene.collection.objects:
+                    scene.collection.objects.link(obj)
+        else:
+            op = bpy.ops.import_scene.fbx if kind == "FBX" else bpy.ops.import_scene.gltf
+            result = op(filepath=str(path))
+            if "FINISHED" not in result:
+                raise RuntimeError(f"returned {sorted(result)}")
+    except (RuntimeError, OSError, ValueError) as err:
+        raise ValueError(f"--target {path}: Blender's {kind} import failed: {_one_line(err)}") from None
+    bpy.context.view_layer.update()  # world matrices of the imported hierarchy, for the placement
+    return [obj for obj in bpy.data.objects if obj.name not in before]
+
+
+def pick_armature(objects: Sequence[bpy.types.Object], name: str | None, path: Path) -> bpy.types.Object:
+    """The armature among ``objects``: the one named ``name``, else the only one; ValueError listing the names."""
+    arms = sorted((o for o in objects if o.type == "ARMATURE"), key=lambda o: o.name)
+    names = ", ".join(o.name for o in arms)
+    if name is not None:
+        for obj in arms:
+            if obj.name == name:
+                return obj
+        raise ValueError(f"--armature {name}: no armature of that name in {path} "
+                         f"({'it has ' + names if arms else 'it has none'})")  # fmt: skip
+    if not arms:
+        raise ValueError(f"--target {path}: no armature in the file")
+    if len(arms) > 1:
+        raise ValueError(f"--target {path}: {len(arms)} armatures ({names}); pick one with --armature NAME")
+    return arms[0]
+
+
+def _target_armature(args: argparse.Namespace) -> bpy.types.Object:
+    """``--target``'s armature in a fresh empty scene, checked to be keyable (before any generation)."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = pick_armature(import_character(args.target), args.armature, args.target)
+    try:
+        kind = check_target(obj)
+    except ValueError as err:
+        raise ValueError(f"--target {args.target}: armature {obj.name!r}: {err}") from None
+    if args.exact_joints and kind != "SMPL22":
+        raise ValueError(f"--exact-joints: only for SMPL-22 rigs; {obj.name!r} is retargeted ({kind} bone names)")
+    return obj
 
 
 def request_of(args: argparse.Namespace):  # noqa: ANN201 - a mdd_core.request.GenerationRequest
@@ -122,18 +201,8 @@ def generate_joints(args: argparse.Namespace) -> np.ndarray:
     return fn(request_of(args), _progress)
 
 
-def _save_npy(path: Path, array: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.stem}.tmp-{uuid.uuid4().hex[:8]}.npy")
-    try:
-        np.save(tmp, array)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def run(args: argparse.Namespace, report: object = None) -> list[Path]:
-    """Generate or load the motion, build the rig, key it, write the requested files; returns the files written."""
-    report = report or (lambda level, msg: print(msg))
+def _check_args(args: argparse.Namespace) -> None:
+    """Every check that needs no file read, before anything runs."""
     if not args.out and not args.export and not args.save_joints:
         raise ValueError("nothing to write: give --out, --export and/or --save-joints")
     for path in args.export:
@@ -141,12 +210,37 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
     for flag, path, ext in (("--out", args.out, ".blend"), ("--save-joints", args.save_joints, ".npy")):
         if path is not None and (path.suffix.lower() != ext or not path.parent.is_dir()):
             raise ValueError(f"{flag} {path}: expected a {ext} file in an existing folder")
+    for path in args.export:
+        if not path.parent.is_dir():
+            raise FileNotFoundError(f"--export {path}: folder {path.parent} does not exist")
+    if args.target is None:
+        given = [flag for flag, on in (("--armature", args.armature is not None), ("--replace", args.replace),
+                                       ("--no-foot-lock", args.no_foot_lock)) if on]  # fmt: skip
+        if given:
+            raise ValueError(f"{', '.join(given)}: only with --target (a new SMPL-22 rig has no other armature)")
+    elif args.template_rig:
+        raise ValueError("--template-rig: only without --target (the character's own armature is keyed)")
     if args.joints is not None:
         given = [f"--{k.replace('_', '-')}" for k in GENERATION_FLAGS if getattr(args, k) not in (None, "")]
         if given or args.samples != 1:
             raise ValueError(f"{', '.join(given or ['--samples'])}: only for --prompt, not with --joints")
     else:
         request_of(args)
+
+
+def _staged(path: Path, staged: list[tuple[Path, Path]]) -> Path:
+    """A temporary name beside ``path`` (same extension), renamed to ``path`` once everything is written."""
+    tmp = path.with_name(f".{path.stem}.tmp-{uuid.uuid4().hex[:8]}{path.suffix}")
+    staged.append((tmp, path))
+    return tmp
+
+
+def run(args: argparse.Namespace, report: object = None) -> list[Path]:
+    """Generate or load the motion, key it onto a new rig or the ``--target`` character, write the requested
+    files; returns the files written. On any error none of them is written."""
+    report = report or (lambda level, msg: print(msg))
+    _check_args(args)
+    target = _target_armature(args) if args.target is not None else None
     if args.prompt is not None:
         joints = posemath.check_joints(generate_joints(args), name="generated joints")
         name = args.name or args.prompt
@@ -156,30 +250,46 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
         except (OSError, ValueError) as err:
             raise ValueError(f"--joints {args.joints}: {err}") from err
         name = args.name or args.joints.stem
-    written = []
-    if args.save_joints:
-        _save_npy(args.save_joints, joints.astype(np.float32))
-        written.append(args.save_joints)
-    if not args.out and not args.export:
-        return written
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    staged: list[tuple[Path, Path]] = []
+    try:
+        if args.save_joints:
+            np.save(_staged(args.save_joints, staged), joints.astype(np.float32))
+        if args.out or args.export:
+            _key_and_write(args, target, joints, name, staged, report)
+        for tmp, path in staged:
+            os.replace(tmp, path)
+    finally:
+        for tmp, _ in staged:
+            tmp.unlink(missing_ok=True)
+    for _, path in staged:  # reported by their final names, once all are there
+        report({"INFO"}, f"Saved {path}" if path == args.out else f"Wrote {path}")
+    return [path for _, path in staged]
+
+
+def _key_and_write(args: argparse.Namespace, obj: bpy.types.Object | None, joints: np.ndarray, name: str,
+                   staged: list[tuple[Path, Path]], report) -> None:  # fmt: skip
+    """Key ``joints`` onto ``obj`` (None: a new SMPL-22 rig fitted to them), export, save the scene (staged)."""
+    if obj is None:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        rest = None if args.template_rig else posemath.fit_rest_joints(joints)
+        obj = build_rig(bpy.context.scene, rest, name="SMPL22")
     scene = bpy.context.scene
-    rest = None if args.template_rig else posemath.fit_rest_joints(joints)
-    obj = build_rig(scene, rest, name="SMPL22")
-    keyed = key_motion(obj, joints, name=name, scene=scene, in_place=args.in_place, exact_joints=args.exact_joints,
-                       report=report)  # fmt: skip
+    keyer = motion_keyer(foot_lock=not args.no_foot_lock, exact_joints=args.exact_joints)
+    keyed = keyer(obj, joints, name=name, scene=scene, in_place=args.in_place, report=report)
+    if args.replace:
+        removed = replace_samples(keyed)
+        report({"INFO"}, f"Replaced {len(removed)} earlier sample(s) on {obj.name!r}")
+    if args.target is not None and not is_smpl_rig(obj):
+        report({"INFO"}, f"Retargeted onto {obj.name!r} (root scale {keyed.actions[0]['mdd_root_scale']:.3f})")
     for path in args.export:
         if len(keyed.actions) == 1:
-            written.append(export.export_motion(obj, path, scene=scene, y_up=args.usd_y_up, report=report))
+            export.export_motion(obj, _staged(path, staged), scene=scene, y_up=args.usd_y_up)
             continue
         for k, act in enumerate(keyed.actions):
             out = path.with_name(f"{path.stem}_{k}{path.suffix}")
-            written.append(export.export_motion(obj, out, scene=scene, sample=act, y_up=args.usd_y_up, report=report))
+            export.export_motion(obj, _staged(out, staged), scene=scene, sample=act, y_up=args.usd_y_up)
     if args.out:
-        _save_blend(args.out)
-        written.append(args.out)
-        report({"INFO"}, f"Saved {args.out}")
-    return written
+        _save_blend(_staged(args.out, staged))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

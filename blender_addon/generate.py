@@ -27,7 +27,7 @@ from mdd_core.errors import GenerationCancelled
 from mdd_core.request import GenerationRequest
 
 from . import posemath as pm
-from .keying import KeyedMotion, key_motion
+from .keying import KeyedMotion, key_motion, replace_samples
 from .rig import build_rig, remove_rig
 from .worker_client import GenerationJob, shared_worker
 
@@ -188,6 +188,7 @@ def generate_into_scene(
     callback: Callable[..., object] | None = None,
     report: Callable[..., object] | None = None,
     in_place: bool = False,
+    replace: bool = False,
 ) -> KeyedMotion:
     """Generate ``request.samples`` motions and key them onto ``target`` (or a new SMPL-22 rig).
 
@@ -195,6 +196,9 @@ def generate_into_scene(
     (``keying.key_motion``, or ``retarget.retarget_motion`` for other armatures); a request of several
     segments also gets a scene marker at each segment's first frame. On any error the rig, the markers
     and the actions made here are removed and the error is raised again.
+
+    ``replace``: once the new samples are keyed, the samples this add-on keyed on ``target`` before
+    are removed (``keying.replace_samples``); until then, and on any failure, they stay as they were.
     """
     request.check()
     joints = generate_fn(request, callback)
@@ -213,11 +217,16 @@ def generate_into_scene(
             meta.update(segment_prompts=request.prompts, segment_starts=request.starts,
                         segment_frames=[n for _, n in request.segments])  # fmt: skip
             markers = _add_markers(scene, request.markers, frame_start=1)  # key_motion's first frame
-        return keyer(target, joints, name=request.name, scene=scene, in_place=in_place, metadata=meta,
-                     report=report)  # fmt: skip
+        keyed = keyer(target, joints, name=request.name, scene=scene, in_place=in_place, metadata=meta,
+                      report=report)  # fmt: skip
     except BaseException:
         for marker in reversed(markers):
             scene.timeline_markers.remove(marker)
         if created is not None:
             remove_rig(created)  # also removes a proxy mesh, should one be added
         raise
+    if replace and created is None:
+        removed = replace_samples(keyed)
+        if removed and report is not None:
+            report({"INFO"}, f"Replaced {len(removed)} earlier sample(s) on {keyed.obj.name!r}")
+    return keyed

@@ -22,6 +22,7 @@ object's animation data and the scene's frame range (``_Undo``).
 
 from __future__ import annotations
 
+import re
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -35,7 +36,7 @@ from .rig import rest_pose_of
 
 __all__ = [
     "KeyedMotion", "SolvedMotion", "solve_motion", "write_motion", "key_motion", "activate_sample",
-    "sample_actions", "LAYERED", "FPS",
+    "sample_actions", "shown_samples", "previous_samples", "replace_samples", "LAYERED", "FPS",
 ]  # fmt: skip
 
 LAYERED = bpy.app.version >= (4, 4, 0)  # layered actions (slots, layers, channelbags) since 4.4
@@ -412,3 +413,60 @@ def activate_sample(obj: bpy.types.Object, action: bpy.types.Action) -> None:
     obj.animation_data.action = action
     if LAYERED:
         obj.animation_data.action_slot = action.slots[0]
+
+
+def shown_samples(obj: bpy.types.Object | None) -> tuple[bpy.types.Action | None, list[bpy.types.Action]]:
+    """(the shown sample, every sample of its batch in sample order); (None, []) when the active action is not
+    one this add-on keyed (what the panel lists to pick from)."""
+    ad = getattr(obj, "animation_data", None)
+    shown = ad.action if ad is not None else None
+    if shown is None or "mdd_batch" not in shown:
+        return None, []
+    acts = sorted({act for _, act in sample_actions(obj, shown)}, key=lambda a: (a.get("mdd_sample", 0), a.name))
+    return shown, acts
+
+
+def _is_ours(action: bpy.types.Action | None, keep: str) -> bool:
+    return action is not None and "mdd_batch" in action and action["mdd_batch"] != keep
+
+
+def previous_samples(obj: bpy.types.Object, keep_batch: str = "") -> tuple[list[bpy.types.NlaTrack],
+                                                                           list[bpy.types.Action]]:  # fmt: skip
+    """The NLA tracks and actions this add-on keyed on ``obj`` (tagged ``mdd_batch``), batch ``keep_batch`` aside.
+
+    A track counts only when every strip on it holds such an action: a track the user added a strip of their
+    own to, and the stash of the user's action, are theirs.
+    """
+    ad = obj.animation_data
+    if ad is None:
+        return [], []
+    tracks = [tr for tr in ad.nla_tracks if len(tr.strips) and all(_is_ours(st.action, keep_batch) for st in tr.strips)]
+    actions = list(dict.fromkeys([st.action for tr in tracks for st in tr.strips]
+                                 + ([ad.action] if _is_ours(ad.action, keep_batch) else [])))  # fmt: skip
+    return tracks, actions
+
+
+def replace_samples(keyed: KeyedMotion) -> list[str]:
+    """Remove what this add-on keyed on ``keyed.obj`` before ``keyed`` (``previous_samples``); returns their names.
+
+    Called once the new samples are keyed, so a failed generation or keying never loses the old ones. Tracks
+    go; an action goes when nothing else uses it (another object's strip keeps it). The new actions and
+    tracks then take the names Blender had to suffix (``walk [0].001`` -> ``walk [0]``).
+    """
+    obj = keyed.obj
+    tracks, actions = previous_samples(obj, keep_batch=keyed.batch)
+    ad = obj.animation_data
+    names = [act.name for act in actions]
+    for tr in tracks:
+        ad.nla_tracks.remove(tr)
+    for act in actions:
+        if act.users <= int(act.use_fake_user):
+            bpy.data.actions.remove(act)
+    for act, tr in zip(keyed.actions, keyed.tracks, strict=True):
+        plain = re.sub(r"\.\d{3,}$", "", act.name)  # names end in "[k]": a suffix is Blender's de-duplication
+        if plain != act.name and plain not in bpy.data.actions:
+            act.name = plain
+            tr.name = act.name
+            for st in tr.strips:
+                st.name = act.name
+    return names

@@ -21,9 +21,9 @@ from .generate import (
     generate_into_scene,
     start_job,
 )
-from .keying import activate_sample, key_motion
+from .keying import activate_sample
 from .properties import addon_name, bone_mapping, length_frames, timeline_segments
-from .retarget import guess_mapping, retarget_motion
+from .retarget import guess_mapping, motion_keyer
 from .rig import build_rig, is_smpl_rig, remove_rig
 
 __all__ = ["MDD_OT_generate", "MDD_OT_cancel_generate", "key_generated", "settings_request", "MDD_OT_create_rig",
@@ -48,13 +48,7 @@ def _fail(op: bpy.types.Operator, err: BaseException) -> set[str]:
 def _keyer(context: bpy.types.Context):
     """``key_motion`` for SMPL-22 rigs, else ``retarget_motion`` with the panel's bone map and foot lock."""
     s = context.scene.mdd
-
-    def key(obj, joints, **kw):
-        if is_smpl_rig(obj):
-            return key_motion(obj, joints, exact_joints=s.exact_joints, **kw)
-        return retarget_motion(obj, joints, mapping=bone_mapping(s), foot_lock=s.foot_lock, **kw)
-
-    return key
+    return motion_keyer(mapping=bone_mapping(s), foot_lock=s.foot_lock, exact_joints=s.exact_joints)
 
 
 def settings_request(context: bpy.types.Context) -> GenerationRequest:
@@ -80,7 +74,7 @@ def key_generated(context: bpy.types.Context, request: GenerationRequest, joints
     """Key finished joints onto the panel's target (or a new rig); returns the message for the report."""
     s = context.scene.mdd
     keyed = generate_into_scene(context.scene, request, lambda *_: joints, target=s.target, keyer=_keyer(context),
-                                report=report, in_place=s.in_place)  # fmt: skip
+                                report=report, in_place=s.in_place, replace=s.regenerate == "REPLACE")  # fmt: skip
     s.target = keyed.obj
     message = f"{len(keyed.actions)} sample(s) keyed on {keyed.obj.name}: {', '.join(a.name for a in keyed.actions)}"
     if request.markers:

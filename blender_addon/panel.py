@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 
 from . import modal
-from .keying import FPS
+from .keying import FPS, shown_samples
 from .operators import PREVIEW_IMAGE
 from .properties import timeline_segments
 
@@ -48,6 +48,19 @@ def _draw_preview(layout: bpy.types.UILayout) -> None:
             layout.label(text=f"{img.size[0]} x {img.size[1]} px in the image {img.name!r}", icon="IMAGE_DATA")
 
 
+def _draw_samples(layout: bpy.types.UILayout, obj: bpy.types.Object | None) -> None:
+    """One button per sample of the shown batch (``mdd.activate_sample``); the others stay muted NLA tracks."""
+    shown, samples = shown_samples(obj)
+    if len(samples) < 2:
+        return
+    box = layout.box()
+    box.label(text=f"Show sample ({len(samples)} of {shown.get('mdd_prompt', shown.name)!r})", icon="NLA")
+    grid = box.grid_flow(row_major=True, columns=4, even_columns=True, align=True)
+    for act in samples:
+        op = grid.operator("mdd.activate_sample", text=str(act.get("mdd_sample", act.name)), depress=act == shown)
+        op.action = act.name
+
+
 class MDD_PT_main(bpy.types.Panel):
     bl_label = "Text to Motion (MDD)"
     bl_idname = "MDD_PT_main"
@@ -87,6 +100,8 @@ class MDD_PT_main(bpy.types.Panel):
                 box.prop_search(item, "bone", s.target.data, "bones", text=item.joint)
         layout.prop(s, "in_place")
         layout.prop(s, "exact_joints")
+        if s.target is not None:  # a new rig has no earlier samples to replace
+            layout.row(align=True).prop(s, "regenerate", expand=True)
         run = modal.active()
         if run is None:
             layout.operator("mdd.generate", icon="PLAY")
@@ -97,6 +112,7 @@ class MDD_PT_main(bpy.types.Panel):
             else:
                 row.label(text=run.job.status_text)
             row.operator("mdd.cancel_generate", text="", icon="CANCEL")
+        _draw_samples(layout, s.target)
         layout.separator()
         col = layout.column(align=True)
         row = col.row(align=True)

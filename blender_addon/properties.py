@@ -98,6 +98,13 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
         name="Target", type=bpy.types.Object, poll=_is_armature,
         description="Armature to animate; leave empty to create an SMPL-22 rig",
     )  # fmt: skip
+    regenerate: EnumProperty(
+        name="On regenerate", description="What generating again does to the samples keyed on the target before",
+        items=(("ADD", "Add", "Keep the earlier samples as muted NLA tracks beside the new ones"),
+               ("REPLACE", "Replace", "Remove the samples this add-on keyed on the target before (their tracks and "
+                "actions), once the new ones are keyed; the user's own actions and tracks stay")),
+        default="ADD",
+    )  # fmt: skip
     in_place: BoolProperty(name="In place", description="Remove the horizontal root motion", default=False)
     exact_joints: BoolProperty(
         name="Exact joints", default=True,

@@ -19,9 +19,10 @@ from . import control_rig as cr
 from . import placement
 from . import posemath as pm
 from . import retarget_math as rm
-from .keying import KeyedMotion, SolvedMotion, write_motion
+from .keying import KeyedMotion, SolvedMotion, key_motion, write_motion
+from .rig import is_smpl_rig
 
-__all__ = ["guess_mapping", "mapped_rest_pose", "retarget_motion"]
+__all__ = ["guess_mapping", "mapped_rest_pose", "retarget_motion", "motion_keyer", "check_target"]
 
 
 def guess_mapping(obj: bpy.types.Object, preset: str = "AUTO") -> tuple[str, dict[str, str]]:
@@ -126,3 +127,28 @@ def _set_switches(obj: bpy.types.Object, switches: tuple[tuple[str, str, float],
         if pb is not None and prop in pb.keys():
             pb[prop] = value
     obj.update_tag()
+
+
+def motion_keyer(*, mapping: Mapping[str, str] | None = None, foot_lock: bool = True,
+                 exact_joints: bool = True) -> Callable[..., KeyedMotion]:  # fmt: skip
+    """The one keying path of the panel and batch mode: ``key_motion`` for SMPL-22 rigs (``exact_joints``),
+    else ``retarget_motion`` with ``mapping`` (None: the best preset) and ``foot_lock``."""
+
+    def key(obj: bpy.types.Object, joints: np.ndarray, **kw: object) -> KeyedMotion:
+        if is_smpl_rig(obj):
+            return key_motion(obj, joints, exact_joints=exact_joints, **kw)
+        return retarget_motion(obj, joints, mapping=mapping, foot_lock=foot_lock, **kw)
+
+    return key
+
+
+def check_target(obj: bpy.types.Object, mapping: Mapping[str, str] | None = None) -> str:
+    """'SMPL22' or the preset/'CUSTOM' a retarget onto ``obj`` would use; ValueError (naming the missing joints)
+    when ``motion_keyer`` could not key it. Touches nothing, so callers check before a long generation."""
+    if is_smpl_rig(obj):
+        return "SMPL22"
+    preset = "CUSTOM"
+    if mapping is None:
+        preset, mapping = guess_mapping(obj)
+    mapped_rest_pose(obj, mapping)
+    return preset
