@@ -28,6 +28,7 @@ from an earlier run), once the new ones are keyed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import uuid
@@ -105,9 +106,11 @@ def _save_blend(path: Path) -> None:
 
 
 def _one_line(err: BaseException) -> str:
-    """An importer's error in one line: Blender's operator errors end with the Python error's own line."""
-    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
-    return (lines[-1] if lines else type(err).__name__).removeprefix("Error: ")
+    """An importer's error in one line: its report, or the last line of the traceback Blender wraps it in."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip() and not line.startswith("Location: ")]
+    if not lines:
+        return type(err).__name__
+    return (lines[-1] if "Traceback" in lines[0] else lines[0]).removeprefix("Error: ")
 
 
 def import_character(path: Path) -> list[bpy.types.Object]:
@@ -134,7 +137,8 @@ def import_character(path: Path) -> list[bpy.types.Object]:
                     scene.collection.objects.link(obj)
         else:
             op = bpy.ops.import_scene.fbx if kind == "FBX" else bpy.ops.import_scene.gltf
-            result = op(filepath=str(path))
+            with contextlib.redirect_stderr(sys.stdout):  # an importer's own traceback: stderr keeps our one line
+                result = op(filepath=str(path))
             if "FINISHED" not in result:
                 raise RuntimeError(f"returned {sorted(result)}")
     except (RuntimeError, OSError, ValueError) as err:
