@@ -101,6 +101,7 @@ def test_modal_generation_through_the_worker_keys_the_workers_joints(addon, tiny
 
 def test_escape_cancels_and_leaves_the_scene_exactly_as_it_was(addon, tiny_model):
     _animated_target(addon)
+    addon.mdd.regenerate = "REPLACE"  # the earlier samples go only once new ones are keyed
     before = scene_snapshot(addon)
     rec = Recorder()
     job = generate.start_job(_request(), str(tiny_model), "CPU")
@@ -111,10 +112,12 @@ def test_escape_cancels_and_leaves_the_scene_exactly_as_it_was(addon, tiny_model
     assert scene_snapshot(addon) == before
     job = generate.start_job(_request(), str(tiny_model), "CPU")  # the same worker serves the next request
     assert _run(job, Recorder())[-1] == {"FINISHED"}
+    assert [t.name for t in addon.mdd.target.animation_data.nla_tracks] == [f"{PROMPT} [0]", f"{PROMPT} [1]"]
 
 
 def test_failures_report_one_error_and_leave_the_scene_exactly_as_it_was(addon, tiny_model, tmp_path):
     _animated_target(addon)
+    addon.mdd.regenerate = "REPLACE"
     before = scene_snapshot(addon)
     rec = Recorder()
     answers = _run(generate.start_job(_request(), str(tmp_path / "no_model"), "CPU"), rec)  # the worker's error
