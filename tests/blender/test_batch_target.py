@@ -14,7 +14,7 @@ bpy = pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
 
 import imported_rigs as ir  # noqa: E402
-from addon_helpers import fixture_motion, target_rest_y  # noqa: E402
+from addon_helpers import evaluated_joints, fixture_motion, target_rest_y  # noqa: E402
 
 from blender_addon import batch, retarget  # noqa: E402
 from blender_addon import posemath as pm  # noqa: E402
@@ -156,6 +156,21 @@ def test_replace_removes_the_earlier_runs_samples_add_keeps_them(characters, tmp
         assert sorted(a.name for a in bpy.data.actions) == actions, blend
         ad = bpy.data.objects["Armature"].animation_data
         assert sorted(t.name for t in ad.nla_tracks) == actions and ad.action.name == actions[-1]
+
+
+def test_an_smpl22_rig_from_an_earlier_run_is_keyed_directly(characters, tmp_path):
+    """A .blend that batch mode wrote without --target: its SMPL22 rig takes key_motion (exact joints on request)."""
+    folder, _ = characters
+    walk = str(folder / "walk.npy")
+    assert batch.main(["--joints", walk, "--name", "walk", "--out", str(tmp_path / "a.blend")]) == 0
+    argv = ["--joints", walk, "--name", "again", "--target", str(tmp_path / "a.blend"), "--exact-joints",
+            "--replace", "--out", str(tmp_path / "b.blend")]  # fmt: skip
+    assert batch.main(argv) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "b.blend"))
+    assert sorted(a.name for a in bpy.data.actions) == ["again [0]"] and "mdd_root_scale" not in bpy.data.actions[0]
+    joints = np.load(walk).astype(np.float64)
+    np.testing.assert_allclose(evaluated_joints(bpy.data.objects["SMPL22"], [1, 40, 80]), joints[[0, 39, 79]],
+                               atol=1e-4)  # fmt: skip
 
 
 def _fails(argv, capsys, match: str) -> None:
