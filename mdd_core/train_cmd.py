@@ -56,7 +56,7 @@ from mdd_core.text.hsa import HSAConfig, HSAHead, HSATextEncoder
 from mdd_core.training import checkpoint as ckpt
 from mdd_core.training import ddp
 from mdd_core.training.loop import FitResult, LoopConfig, fit
-from mdd_core.training.options import add_loop_arguments, loop_options
+from mdd_core.training.options import add_loop_arguments, loop_arguments, loop_options
 from mdd_core.vq.model import VQVAE
 from mdd_core.vq.tokenize import weights_hash
 
@@ -98,36 +98,87 @@ class MDDTrainModule(nn.Module):
 # ---------------------------------------------------------------------------
 
 
+@dataclasses.dataclass
+class MDDTrainOptions(ConfigBase):
+    """What ``mdd train``'s flags decide about the trained model (the flags' defaults are these)."""
+
+    vq: str = ""  # the VQ-VAE folder the token caches were made with
+    sources: tuple[str, ...] = ()  # "data=DIR,tokens=DIR[,weight=W][,drop=P]" each (--source)
+    pipeline_out: str | None = None  # where the final pipeline goes (None: OUT/pipeline)
+    denoiser_config: str = "default"  # 'default', 'paper' or a DenoiserConfig JSON
+    text_config: str = "default"  # 'default', 'baseline' or an HSAConfig JSON
+    text_backbone: str | None = None  # replaces the text backbone (a folder or package name)
+    schedule_config: str | None = None  # a ScheduleConfig JSON (None: SPEC §6)
+    steps: int = 10000  # optimiser steps incl. warm-up
+    batch_size: int = 64  # global batch (split among processes)
+    lr: float = 4.5e-4  # peak learning rate (authors: 4.5e-4)
+    warmup: int = 1000  # warm-up steps (authors: 1000)
+    milestones: tuple[int, ...] = ()  # main-phase steps of lr decay
+    gamma: float = 0.5  # lr factor at each milestone (authors' plateau: 0.5)
+    weight_decay: float = 4.5e-2
+    grad_clip: float = 0.5
+    ema_decay: float = 0.0  # EMA of the weights, used for sampling (0 = off)
+    spans: str = "t2m-gpt"  # sub-span caption rule (SPAN_RULES)
+    token_aug: bool = False  # drop one token at head or tail with prob 1/3 (DEV)
+    val_every: int = 1000
+    val_items: int = 256  # val items per validation (in order)
+    ckpt_every: int = 1000
+    log_every: int = 50
+    text_batch: int = 64  # captions per backbone batch when caching
+    seed: int = 0
+    precision: str = "fp32"  # the shared loop's speed options (training/options.py)
+    tf32: bool = False
+    compile: bool = False
+    workers: int = 0
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> MDDTrainOptions:
+        """The options of parsed :func:`add_arguments` flags."""
+        return cls(vq=args.vq, sources=tuple(args.source), pipeline_out=args.pipeline_out,
+                   denoiser_config=args.denoiser_config, text_config=args.text_config,
+                   text_backbone=args.text_backbone, schedule_config=args.schedule_config, steps=args.steps,
+                   batch_size=args.batch_size, lr=args.lr, warmup=args.warmup, milestones=tuple(args.milestones),
+                   gamma=args.gamma, weight_decay=args.weight_decay, grad_clip=args.grad_clip,
+                   ema_decay=args.ema_decay, spans=args.spans, token_aug=args.token_aug, val_every=args.val_every,
+                   val_items=args.val_items, ckpt_every=args.ckpt_every, log_every=args.log_every,
+                   text_batch=args.text_batch, seed=args.seed, **loop_arguments(args))
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = MDDTrainOptions()
     p.add_argument("--vq", required=True, help="the VQ-VAE folder the token caches were made with")
     p.add_argument("--source", action="append", required=True, metavar="data=DIR,tokens=DIR[,weight=W][,drop=P]",
                    help="a dataset folder and its token cache; repeat for several (weight: mixing weight, "
                         "default 1; drop: caption-drop probability, default 0.05 curated / 0.95 automatic)")
     p.add_argument("--out", required=True, help="run folder: checkpoints/, metrics.jsonl, text cache, pipeline/")
-    p.add_argument("--pipeline-out", default=None, help="where the final pipeline goes (default OUT/pipeline)")
-    p.add_argument("--denoiser-config", default="default", help="'default', 'paper' or a DenoiserConfig JSON")
-    p.add_argument("--text-config", default="default", help="'default', 'baseline' or an HSAConfig JSON")
-    p.add_argument("--text-backbone", default=None, help="replace the text backbone (a folder or package name)")
-    p.add_argument("--schedule-config", default=None, help="a ScheduleConfig JSON (default: SPEC §6)")
-    p.add_argument("--steps", type=int, default=10000, help="optimiser steps incl. warm-up")
-    p.add_argument("--batch-size", type=int, default=64, help="global batch (split among processes)")
-    p.add_argument("--lr", type=float, default=4.5e-4, help="peak learning rate (authors: 4.5e-4)")
-    p.add_argument("--warmup", type=int, default=1000, help="warm-up steps (authors: 1000)")
-    p.add_argument("--milestones", type=int, nargs="*", default=[], help="main-phase steps of lr decay")
-    p.add_argument("--gamma", type=float, default=0.5, help="lr factor at each milestone (authors' plateau: 0.5)")
-    p.add_argument("--weight-decay", type=float, default=4.5e-2)
-    p.add_argument("--grad-clip", type=float, default=0.5)
-    p.add_argument("--ema-decay", type=float, default=0.0, help="EMA of the weights, used for sampling (0 = off)")
-    p.add_argument("--spans", choices=SPAN_RULES, default="t2m-gpt",
+    p.add_argument("--pipeline-out", default=d.pipeline_out,
+                   help="where the final pipeline goes (default OUT/pipeline)")
+    p.add_argument("--denoiser-config", default=d.denoiser_config, help="'default', 'paper' or a DenoiserConfig JSON")
+    p.add_argument("--text-config", default=d.text_config, help="'default', 'baseline' or an HSAConfig JSON")
+    p.add_argument("--text-backbone", default=d.text_backbone,
+                   help="replace the text backbone (a folder or package name)")
+    p.add_argument("--schedule-config", default=d.schedule_config, help="a ScheduleConfig JSON (default: SPEC §6)")
+    p.add_argument("--steps", type=int, default=d.steps, help="optimiser steps incl. warm-up")
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="global batch (split among processes)")
+    p.add_argument("--lr", type=float, default=d.lr, help="peak learning rate (authors: 4.5e-4)")
+    p.add_argument("--warmup", type=int, default=d.warmup, help="warm-up steps (authors: 1000)")
+    p.add_argument("--milestones", type=int, nargs="*", default=list(d.milestones),
+                   help="main-phase steps of lr decay")
+    p.add_argument("--gamma", type=float, default=d.gamma, help="lr factor at each milestone (authors' plateau: 0.5)")
+    p.add_argument("--weight-decay", type=float, default=d.weight_decay)
+    p.add_argument("--grad-clip", type=float, default=d.grad_clip)
+    p.add_argument("--ema-decay", type=float, default=d.ema_decay,
+                   help="EMA of the weights, used for sampling (0 = off)")
+    p.add_argument("--spans", choices=SPAN_RULES, default=d.spans,
                    help="sub-span captions: t2m-gpt keeps every non-empty span (T2M-GPT's token training); "
                         "min-length drops spans shorter than the shortest clip (10 tokens on SMPL-22)")
     p.add_argument("--token-aug", action="store_true", help="drop one token at head or tail with prob 1/3 (DEV)")
-    p.add_argument("--val-every", type=int, default=1000)
-    p.add_argument("--val-items", type=int, default=256, help="val items per validation (in order)")
-    p.add_argument("--ckpt-every", type=int, default=1000)
-    p.add_argument("--log-every", type=int, default=50)
-    p.add_argument("--text-batch", type=int, default=64, help="captions per backbone batch when caching")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--val-every", type=int, default=d.val_every)
+    p.add_argument("--val-items", type=int, default=d.val_items, help="val items per validation (in order)")
+    p.add_argument("--ckpt-every", type=int, default=d.ckpt_every)
+    p.add_argument("--log-every", type=int, default=d.log_every)
+    p.add_argument("--text-batch", type=int, default=d.text_batch, help="captions per backbone batch when caching")
+    p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--resume-intact", action="store_true",
                    help="resume; when the latest checkpoint is corrupt, from the newest intact one")
@@ -166,7 +217,7 @@ def _text_config(spec: str, backbone: str | None) -> HSAConfig:
 
 @dataclasses.dataclass
 class Trainer:
-    """Everything ``fit`` needs, built from the arguments (tests drive it directly)."""
+    """Everything ``fit`` needs, built from the options by :func:`prepare` (tests drive it directly)."""
 
     module: MDDTrainModule
     schedule: MaskReplaceSchedule
@@ -257,36 +308,36 @@ class Trainer:
                            skeleton=first.skeleton, fps=first.fps, training_data=training_data_record(self.sources))
 
 
-def prepare(args: argparse.Namespace, info: ddp.DistInfo | None = None, *,
-            encoder: HSATextEncoder | None = None) -> Trainer:
-    """Load the VQ-VAE, the sources and the text encoder, cache the text, build the module and the data.
+def prepare(opts: MDDTrainOptions, out: str | Path, info: ddp.DistInfo | None = None, *,
+            encoder: HSATextEncoder | None = None, progress: bool = True) -> Trainer:
+    """Load the VQ-VAE, the sources and the text encoder, cache the text (in ``out``), build the module
+    and the data.
 
     ``encoder``: an already loaded text encoder with the requested config. Without one, the backbone is
     loaded only if the run's text cache has to be built."""
     info = info or ddp.DistInfo()
-    vq = VQVAE.from_pretrained(args.vq)
-    specs = [parse_source(s) for s in args.source]
+    vq = VQVAE.from_pretrained(opts.vq)
+    specs = [parse_source(s) for s in opts.sources]
     fpt = vq.config.frames_per_token
-    sources = load_sources(specs, fpt, vq_config=vq.config, vq_weights_sha256=weights_hash(vq),
-                           spans=getattr(args, "spans", "t2m-gpt"))
+    sources = load_sources(specs, fpt, vq_config=vq.config, vq_weights_sha256=weights_hash(vq), spans=opts.spans)
     kinds = {(s.info.skeleton, float(s.info.fps)) for s in sources}
     if len(kinds) != 1:
         raise ValueError(f"--source: all datasets must share one skeleton and fps, got {sorted(kinds)}")
     skeleton, _ = kinds.pop()
-    if args.batch_size % info.world_size:
-        raise ValueError(f"--batch-size {args.batch_size} does not divide among {info.world_size} processes")
+    if opts.batch_size % info.world_size:
+        raise ValueError(f"--batch-size {opts.batch_size} does not divide among {info.world_size} processes")
 
-    text_config = _text_config(args.text_config, args.text_backbone)
+    text_config = _text_config(opts.text_config, opts.text_backbone)
     if encoder is not None and encoder.config != text_config:
         raise ValueError(f"the given text encoder has config {encoder.config}, the run asks for {text_config}")
     captions = all_captions(sources)
     key = caption_cache_key(text_config.to_dict(), captions)
-    cache_path = Path(args.out) / TEXT_CACHE_NAME
-    ddp.check_shared_folder(args.out, info)  # rank 0 writes the cache there: several nodes need a shared --out
+    cache_path = Path(out) / TEXT_CACHE_NAME
+    ddp.check_shared_folder(out, info)  # rank 0 writes the cache there: several nodes need a shared --out
     cache = CaptionCache.load(cache_path, key) if info.is_main else None
     if info.is_main and cache is None:  # the main process builds it; the others read it after the barrier
         encoder = encoder or HSATextEncoder(text_config)
-        cache = CaptionCache.build(captions, encoder, args.text_batch)
+        cache = CaptionCache.build(captions, encoder, opts.text_batch)
         cache.save(cache_path, key)
     ddp.barrier(info)
     if not info.is_main:
@@ -294,61 +345,72 @@ def prepare(args: argparse.Namespace, info: ddp.DistInfo | None = None, *,
         if cache is None:
             raise CheckpointError(f"{cache_path}: the text cache does not match this run's captions and text encoder")
 
-    den_config = _denoiser_config(args.denoiser_config, vq.config.nb_code, text_config.output_dim)
+    den_config = _denoiser_config(opts.denoiser_config, vq.config.nb_code, text_config.output_dim)
     sched_config = (ScheduleConfig(num_codes=den_config.num_codes, num_timesteps=den_config.num_timesteps)
-                    if args.schedule_config is None else ScheduleConfig.load(args.schedule_config))
+                    if opts.schedule_config is None else ScheduleConfig.load(opts.schedule_config))
     if sched_config.num_codes != den_config.num_codes or sched_config.num_timesteps != den_config.num_timesteps:
-        raise ValueError(f"--schedule-config {args.schedule_config}: codes/timesteps must match the denoiser's "
+        raise ValueError(f"--schedule-config {opts.schedule_config}: codes/timesteps must match the denoiser's "
                          f"{den_config.num_codes}/{den_config.num_timesteps}")
     config = MDDTrainConfig(denoiser=den_config.to_dict(), text_encoder=text_config.to_dict(),
                             schedule=sched_config.to_dict(), encoder_dim=cache.encoder_dim)
-    torch.manual_seed(args.seed)  # the same initial weights for the same seed (and on every rank)
+    torch.manual_seed(opts.seed)  # the same initial weights for the same seed (and on every rank)
     module = MDDTrainModule(config)
     schedule = MaskReplaceSchedule(sched_config)
     max_tokens = min(den_config.max_positions, get_skeleton(skeleton).max_frames // fpt)
-    data = MixedTokenData(sources, cache, args.batch_size, pad_id=schedule.pad_id, max_tokens=max_tokens,
-                          seed=args.seed, augment=args.token_aug)
-    val_batches = data.validation_batches(args.batch_size, args.val_items) if args.val_items else []
-    loop = LoopConfig(total_steps=args.steps, lr=args.lr, betas=(0.9, 0.96), weight_decay=args.weight_decay,
-                      schedule="step", warmup_steps=args.warmup, milestones=tuple(args.milestones), gamma=args.gamma,
-                      grad_clip=args.grad_clip, ema_decay=args.ema_decay, log_every=args.log_every,
-                      val_every=args.val_every if val_batches else 0, ckpt_every=args.ckpt_every, seed=args.seed,
-                      progress=not args.no_progress, batch_size=args.batch_size, **loop_options(args))
-    return Trainer(module, schedule, data, sources, text_config, encoder, vq, loop, info, val_batches, args.seed)
+    data = MixedTokenData(sources, cache, opts.batch_size, pad_id=schedule.pad_id, max_tokens=max_tokens,
+                          seed=opts.seed, augment=opts.token_aug)
+    val_batches = data.validation_batches(opts.batch_size, opts.val_items) if opts.val_items else []
+    loop = LoopConfig(total_steps=opts.steps, lr=opts.lr, betas=(0.9, 0.96), weight_decay=opts.weight_decay,
+                      schedule="step", warmup_steps=opts.warmup, milestones=tuple(opts.milestones), gamma=opts.gamma,
+                      grad_clip=opts.grad_clip, ema_decay=opts.ema_decay, log_every=opts.log_every,
+                      val_every=opts.val_every if val_batches else 0, ckpt_every=opts.ckpt_every, seed=opts.seed,
+                      progress=progress, batch_size=opts.batch_size, **loop_options(opts))
+    return Trainer(module, schedule, data, sources, text_config, encoder, vq, loop, info, val_batches, opts.seed)
 
 
 def run(args: argparse.Namespace) -> int:
-    info = ddp.setup(args.device)
-    try:
-        return _train(args, info)
-    finally:
-        ddp.teardown()
+    result = train_mdd(MDDTrainOptions.from_args(args), args.out, resume=args.resume or args.resume_intact,
+                       resume_intact=args.resume_intact, stop_after=args.stop_after,
+                       allow_changes=args.allow_changes, device=args.device, progress=not args.no_progress)
+    if not result.is_main:
+        return 0
+    return 130 if result.interrupted else 0
 
 
-def _train(args: argparse.Namespace, info: ddp.DistInfo) -> int:
-    trainer = prepare(args, info)
+def train_mdd(opts: MDDTrainOptions, out: str | Path, *, resume: bool = False, resume_intact: bool = False,
+              stop_after: int | None = None, allow_changes: bool = False, device: str | None = None,
+              progress: bool = True) -> FitResult:
+    """Train (under torchrun: DDP); when all ``opts.steps`` are done, the main process writes the pipeline
+    (of the EMA weights when ``opts.ema_decay`` > 0) to ``opts.pipeline_out`` or ``OUT/pipeline``."""
+    with ddp.session(device) as info:
+        return _train(opts, Path(out), info, resume=resume, resume_intact=resume_intact, stop_after=stop_after,
+                      allow_changes=allow_changes, progress=progress)
+
+
+def _train(opts: MDDTrainOptions, out: Path, info: ddp.DistInfo, *, resume: bool, resume_intact: bool,
+           stop_after: int | None, allow_changes: bool, progress: bool) -> FitResult:
+    trainer = prepare(opts, out, info, progress=progress)
     if info.is_main:
         for s in trainer.sources:
-            print(f"train: {s.name}: {len(s.train)} train items; sub-span captions ({args.spans} rule): "
+            print(f"train: {s.name}: {len(s.train)} train items; sub-span captions ({opts.spans} rule): "
                   f"{s.spans_kept} kept, {s.spans_dropped} dropped")
             if not s.info.commercial_use:
                 print(f"train: note: dataset {s.info.name!r} ({s.info.licence}) does not allow commercial use; "
                       "the model's model_index.json records it")
-    out = Path(args.out)
-    result = trainer.fit(out, resume=args.resume or args.resume_intact, stop_after=args.stop_after,
-                         resume_intact=args.resume_intact, allow_changes=args.allow_changes)
+    result = trainer.fit(out, resume=resume, stop_after=stop_after, resume_intact=resume_intact,
+                         allow_changes=allow_changes)
     if not info.is_main:
-        return 0
+        return result
     summary = ", ".join(f"{k} {v:.4g}" for k, v in sorted(result.metrics.items()))
     if result.interrupted or result.step < trainer.loop.total_steps:
         print(f"train: stopped at step {result.step}/{trainer.loop.total_steps}; continue with --resume ({summary})")
-        return 130 if result.interrupted else 0
+        return result
     weights = None
     last = result.checkpoint or ckpt.latest_checkpoint(out / "checkpoints")  # None: resumed a finished run
     if trainer.loop.ema_decay > 0 and last is not None:
         _, tensors, _ = ckpt.read_checkpoint(last)
         weights = {k[len("ema/"):]: v for k, v in tensors.items() if k.startswith("ema/")}
-    target = Path(args.pipeline_out) if args.pipeline_out else out / "pipeline"
+    target = Path(opts.pipeline_out) if opts.pipeline_out else out / "pipeline"
     trainer.pipeline(weights).save_pretrained(target)
     print(f"train: {result.step} steps done; pipeline in {target} ({summary})")
-    return 0
+    return result

@@ -80,6 +80,20 @@ class CaptionTrainOptions(ConfigBase):
         if self.steps < 1 or self.batch_size < 1 or self.ckpt_every < 1:
             raise ValueError("steps, batch_size and ckpt_every must be >= 1")
 
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> CaptionTrainOptions:
+        """The options of parsed :func:`add_arguments` flags (paths made absolute)."""
+        def resolved(path: str) -> str:
+            return str(Path(path).resolve()) if path else ""
+
+        return cls(
+            frames=resolved(args.frames), dataset=resolved(args.dataset), preset=args.preset,
+            blip2=resolved(args.blip2), num_frames=args.num_frames, image_size=args.image_size, width=args.width,
+            layers=args.layers, patch_size=args.patch_size, crop=args.crop, steps=args.steps,
+            batch_size=args.batch_size, select=args.select, augment=args.augment, itc_weight=args.itc_weight,
+            lr=args.lr, warmup_steps=args.warmup_steps, weight_decay=args.weight_decay, grad_clip=args.grad_clip,
+            val_every=args.val_every, seed=args.seed, ckpt_every=args.ckpt_every)
+
 
 def _check_out(opts: CaptionTrainOptions, out: Path, resume: bool) -> None:
     saved = out / "options.json"
@@ -128,8 +142,7 @@ def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool 
                     progress: bool = True, stop_after: int | None = None, resume_intact: bool = False) -> dict:
     """Train, then write ``OUT/captioner`` and ``OUT/training.json``; returns the summary."""
     out = Path(out)
-    info = ddp.setup(device)
-    try:
+    with ddp.session(device) as info:
         if info.is_main:
             _check_out(opts, out, resume)
         ddp.barrier(info)
@@ -193,8 +206,6 @@ def train_captioner(opts: CaptionTrainOptions, out: str | Path, *, resume: bool 
                 model.save_pretrained(out / "captioner")
             atomic_write_text(out / "training.json", json.dumps(summary, indent=2) + "\n")
         return summary
-    finally:
-        ddp.teardown()
 
 
 BEST = "best_val_loss"  # OUT/best_val_loss: the captioner at the lowest validation loss so far (--select val_loss)
@@ -258,26 +269,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true")
 
 
-def options_from_args(args: argparse.Namespace) -> CaptionTrainOptions:
-    def resolved(path: str) -> str:
-        return str(Path(path).resolve()) if path else ""
-
-    return CaptionTrainOptions(
-        frames=resolved(args.frames), dataset=resolved(args.dataset), preset=args.preset, blip2=resolved(args.blip2),
-        num_frames=args.num_frames, image_size=args.image_size, width=args.width, layers=args.layers,
-        patch_size=args.patch_size, crop=args.crop,
-        steps=args.steps, batch_size=args.batch_size, select=args.select, augment=args.augment,
-        itc_weight=args.itc_weight,
-        lr=args.lr, warmup_steps=args.warmup_steps,
-        weight_decay=args.weight_decay, grad_clip=args.grad_clip, val_every=args.val_every, seed=args.seed,
-        ckpt_every=args.ckpt_every,
-    )  # fmt: skip
-
-
 def run(args: argparse.Namespace) -> int:
-    summary = train_captioner(options_from_args(args), args.out, resume=args.resume or args.resume_intact,
-                              resume_intact=args.resume_intact, device=args.device,
-                              progress=not args.no_progress)
+    summary = train_captioner(CaptionTrainOptions.from_args(args), args.out,
+                              resume=args.resume or args.resume_intact, resume_intact=args.resume_intact,
+                              device=args.device, progress=not args.no_progress)
     if summary["interrupted"]:
         print(f"caption-train: stopped at step {summary['step']}; continue with --resume")
         return 130

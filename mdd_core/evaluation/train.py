@@ -99,6 +99,16 @@ class TrainEvalOptions(ConfigBase):
         if self.window < 4 or self.window % 4:
             raise ValueError(f"window: a positive multiple of 4 frames, got {self.window}")
 
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> TrainEvalOptions:
+        """The options of parsed :func:`add_arguments` flags (paths made absolute, ``--config`` presets found)."""
+        return cls(
+            dataset=_resolved(args.dataset), word_vectors=_resolved(args.word_vectors), backbone=args.backbone,
+            tagger=args.tagger, evaluator_config=_config_file(args.config), epochs_movement=args.epochs_movement,
+            epochs_match=args.epochs_match, batch_size=args.batch_size, batch_size_movement=args.batch_size_movement,
+            window=args.window, lr=args.lr, margin=args.margin, grad_clip=args.grad_clip, feat_bias=args.feat_bias,
+            feat_bias_applications=args.feat_bias_applications, seed=args.seed, select=args.select)
+
 
 # -- losses ------------------------------------------------------------------------------------------
 
@@ -249,13 +259,10 @@ def _check_out(opts: TrainEvalOptions, out: Path, resume: bool) -> None:
 def train_evaluator(opts: TrainEvalOptions, out: str | Path, *, resume: bool = False, device: str | None = None,
                     progress: bool = True, resume_intact: bool = False) -> dict:
     """Both stages and the export to ``OUT/evaluator``; returns the summary written to training.json."""
-    info = ddp.setup(device)
-    try:
+    with ddp.session(device) as info:
         if info.world_size > 1:
             raise ValueError("train-eval runs in one process (the batch's negatives are not sharded)")
         return _train(opts, Path(out), resume, info, progress, resume_intact)
-    finally:
-        ddp.teardown()
 
 
 def _train(opts: TrainEvalOptions, out: Path, resume: bool, info: ddp.DistInfo, progress: bool,
@@ -440,18 +447,9 @@ def _config_file(value: str) -> str:
     return str(preset_path(value)) if value in preset_names() else _resolved(value)
 
 
-def options_from_args(args: argparse.Namespace) -> TrainEvalOptions:
-    return TrainEvalOptions(
-        dataset=_resolved(args.dataset), word_vectors=_resolved(args.word_vectors), backbone=args.backbone,
-        tagger=args.tagger, evaluator_config=_config_file(args.config), epochs_movement=args.epochs_movement,
-        epochs_match=args.epochs_match, batch_size=args.batch_size, batch_size_movement=args.batch_size_movement,
-        window=args.window, lr=args.lr, margin=args.margin, grad_clip=args.grad_clip, feat_bias=args.feat_bias,
-        feat_bias_applications=args.feat_bias_applications, seed=args.seed, select=args.select)
-
-
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    summary = train_evaluator(options_from_args(args), out, resume=args.resume or args.resume_intact,
+    summary = train_evaluator(TrainEvalOptions.from_args(args), out, resume=args.resume or args.resume_intact,
                               resume_intact=args.resume_intact, device=args.device,
                               progress=not args.no_progress)
     if summary.get("interrupted"):

@@ -6,11 +6,13 @@ MASTER_PORT; without them everything runs as one process. NCCL on GPUs, gloo on 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import inspect
 import os
 import socket
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -62,6 +64,20 @@ def setup(device: str | None = None, timeout_s: float = 1800.0) -> DistInfo:
 def teardown() -> None:
     if dist.is_available() and dist.is_initialized():
         dist.destroy_process_group()
+
+
+@contextlib.contextmanager
+def session(device: str | None = None, timeout_s: float = 1800.0) -> Iterator[DistInfo]:
+    """:func:`setup` on entry, :func:`teardown` on the way out (errors and interrupts included)::
+
+        with ddp.session(opts.device) as info:
+            ...  # this process's rank, world size and device
+    """
+    info = setup(device, timeout_s)
+    try:
+        yield info
+    finally:
+        teardown()
 
 
 def wrap(model: nn.Module, info: DistInfo) -> nn.Module:

@@ -105,6 +105,11 @@ class FitResult:
     interrupted: bool  # stopped by SIGTERM/SIGINT (a checkpoint was saved)
     metrics: dict[str, float]
     checkpoint: Path | None
+    rank: int = 0  # the process that returns it (0: the main one, which writes the results)
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
 
 
 # -- RNG states as tensors (gathered from every rank) --------------------------------------------
@@ -440,7 +445,7 @@ def fit(
             batches.close()
             bar.close()
             log.close()
-    return FitResult(step=step, interrupted=interrupted, metrics=metrics, checkpoint=last_saved)
+    return FitResult(step=step, interrupted=interrupted, metrics=metrics, checkpoint=last_saved, rank=info.rank)
 
 
 def _banner(config: LoopConfig, info: DistInfo, step: int, end: int) -> str:

@@ -1,4 +1,9 @@
-"""Command-line options of the shared loop that every trainer offers the same way (GPU speed, resume)."""
+"""Command-line options of the shared loop that every trainer offers the same way (GPU speed, resume).
+
+Each trainer has one options dataclass (what its command's flags decide) with a ``from_args``
+classmethod, the one place an ``argparse.Namespace`` turns into options; Python callers build the
+dataclass directly. The flags here, :func:`add_loop_arguments`, are the same in every command.
+"""
 
 from __future__ import annotations
 
@@ -21,7 +26,16 @@ def add_loop_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --resume: continue although the batch size, world size or schedule changed")
 
 
-def loop_options(args: argparse.Namespace) -> dict[str, Any]:
-    """The :class:`LoopConfig` fields of :func:`add_loop_arguments` (defaults for arguments not given)."""
+def loop_arguments(args: argparse.Namespace) -> dict[str, Any]:
+    """The option fields of :func:`add_loop_arguments` but ``--allow-changes`` (a resume control), by
+    field name: ``precision``, ``tf32``, ``compile``, ``workers`` (defaults for arguments not given)."""
     return {"precision": getattr(args, "precision", "fp32"), "tf32": getattr(args, "tf32", False),
-            "compile": getattr(args, "compile", False), "num_workers": getattr(args, "workers", 0)}
+            "compile": getattr(args, "compile", False), "workers": getattr(args, "workers", 0)}
+
+
+def loop_options(opts: Any) -> dict[str, Any]:
+    """The :class:`LoopConfig` fields of :func:`add_loop_arguments`, from a trainer's options dataclass
+    (or a Namespace) that has ``precision``, ``tf32``, ``compile`` and ``workers`` (defaults if not)."""
+    fields = loop_arguments(opts)
+    fields["num_workers"] = fields.pop("workers")
+    return fields

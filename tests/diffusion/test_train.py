@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
@@ -103,6 +104,10 @@ def make_args(work, out, *extra):
         "--log-every", "1", "--no-progress", *extra])  # fmt: skip
 
 
+def make_options(work, out, *extra) -> train.MDDTrainOptions:
+    return train.MDDTrainOptions.from_args(make_args(work, out, *extra))
+
+
 def fake_cache(sources) -> CaptionCache:
     """Random 'hidden states' per caption (the counting tests need no backbone)."""
     captions = sorted({c for s in sources for i in s.train + s.val for c in i.captions})
@@ -185,7 +190,8 @@ def test_token_augmentation_and_crop(tmp_path, work):
 
 
 def test_training_lowers_the_validation_loss(work, encoder, tmp_path):
-    trainer = train.prepare(make_args(work, tmp_path / "run", "--steps", "16", "--val-every", "0"), encoder=encoder)
+    trainer = train.prepare(make_options(work, tmp_path / "run", "--steps", "16", "--val-every", "0"), tmp_path / "run",
+                            encoder=encoder, progress=False)
     before = trainer.validate(trainer.module)
     trainer.fit(tmp_path / "run")
     after = trainer.validate(trainer.module)
@@ -196,11 +202,12 @@ def test_training_lowers_the_validation_loss(work, encoder, tmp_path):
 
 
 def test_resume_is_exact(work, encoder, tmp_path):
-    straight = train.prepare(make_args(work, tmp_path / "a", "--steps", "8", "--ckpt-every", "4"), encoder=encoder)
+    opts = make_options(work, tmp_path / "a", "--steps", "8", "--ckpt-every", "4")
+    straight = train.prepare(opts, tmp_path / "a", encoder=encoder, progress=False)
     straight.fit(tmp_path / "a")
-    first = train.prepare(make_args(work, tmp_path / "b", "--steps", "8", "--ckpt-every", "4"), encoder=encoder)
+    first = train.prepare(opts, tmp_path / "b", encoder=encoder, progress=False)
     first.fit(tmp_path / "b", stop_after=4)
-    resumed = train.prepare(make_args(work, tmp_path / "b", "--steps", "8", "--ckpt-every", "4"), encoder=encoder)
+    resumed = train.prepare(opts, tmp_path / "b", encoder=encoder, progress=False)
     assert (tmp_path / "b" / train.TEXT_CACHE_NAME).is_file()
     resumed.fit(tmp_path / "b", resume=True)
     a, b = straight.module.state_dict(), resumed.module.state_dict()
@@ -231,10 +238,9 @@ def test_run_writes_a_pipeline_with_ema_weights_and_licences(work, tmp_path, cap
 def test_tokens_from_other_vq_weights_are_refused(work, encoder, tmp_path):
     other = tiny_vq(seed=5)
     other.save_pretrained(tmp_path / "other_vq")
-    args = make_args(work, tmp_path / "run", "--steps", "1")
-    args.vq = str(tmp_path / "other_vq")
+    opts = dataclasses.replace(make_options(work, tmp_path / "run", "--steps", "1"), vq=str(tmp_path / "other_vq"))
     with pytest.raises(CheckpointError, match="other VQ-VAE weights"):
-        train.prepare(args, encoder=encoder)
+        train.prepare(opts, tmp_path / "run", encoder=encoder, progress=False)
 
 
 WORKER = """
@@ -248,13 +254,10 @@ from mdd_core.io import save_tensors
 p = argparse.ArgumentParser()
 train.add_arguments(p)
 args = p.parse_args(sys.argv[1:])
-info = ddp.setup("cpu")
-try:
-    trainer = train.prepare(args, info)
+with ddp.session("cpu") as info:
+    trainer = train.prepare(train.MDDTrainOptions.from_args(args), args.out, info, progress=False)
     trainer.fit(Path(args.out))
     save_tensors(Path(args.out) / f"rank{info.rank}.safetensors", trainer.module.state_dict())
-finally:
-    ddp.teardown()
 """
 
 
@@ -272,7 +275,8 @@ def test_two_gloo_processes_agree(work, encoder, tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     args = make_args(work, tmp_path / "ddp", "--steps", "4", "--ckpt-every", "4")
-    train.prepare(args, encoder=encoder)  # writes the run's text cache: the workers need no backbone
+    # writes the run's text cache: the workers need no backbone
+    train.prepare(train.MDDTrainOptions.from_args(args), args.out, encoder=encoder, progress=False)
     cli = ["--vq", args.vq, "--out", args.out, "--denoiser-config", args.denoiser_config,
            "--text-config", args.text_config, "--schedule-config", args.schedule_config, "--steps", "4",
            "--batch-size", "8", "--lr", "3e-3", "--warmup", "2", "--ckpt-every", "4", "--no-progress"]

@@ -20,7 +20,6 @@ from mdd_core.evaluation.train import (
     contrastive_loss,
     matching_scores,
     movement_loss,
-    options_from_args,
     run,
     train_evaluator,
 )
@@ -270,7 +269,7 @@ def test_cli_arguments_parse_and_run(dataset, assets, tmp_path, capsys):
                          str(assets / "words"), "--config", str(assets / "tiny.json"), "--epochs-movement", "0.5",
                          "--epochs-match", "1", "--batch-size", "8", "--batch-size-movement", "64", "--seed", "1",
                          "--feat-bias-applications", "2", "--device", "cpu", "--no-progress"])
-    opts = options_from_args(args)
+    opts = TrainEvalOptions.from_args(args)
     assert opts.epochs_movement == 0.5 and opts.feat_bias_applications == 2 and opts.batch_size == 8
     assert not args.resume and p.parse_args(["--dataset", "d", "--out", "o", "--resume"]).resume
     with pytest.raises(SystemExit):

@@ -25,8 +25,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--resume", action="store_true")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    info = ddp.setup("cpu")
-    try:
+    with ddp.session("cpu") as info:
         inner = batch_fn(global_batch=8, rank=info.rank, world=info.world_size)
 
         def get_batch(step):
@@ -38,8 +37,6 @@ def main(argv: list[str]) -> int:
         result = fit(model, make_loss_fn(not args.no_noise), get_batch, cfg, args.out, info=info, resume=args.resume)
         save_tensors(Path(args.out) / f"final_rank{info.rank}.safetensors", model.state_dict())
         return 0 if result.step == args.steps else 1
-    finally:
-        ddp.teardown()
 
 
 if __name__ == "__main__":
