@@ -56,7 +56,7 @@ from mdd_core.text.hsa import HSAConfig, HSAHead, HSATextEncoder
 from mdd_core.training import checkpoint as ckpt
 from mdd_core.training import ddp
 from mdd_core.training.loop import FitResult, LoopConfig, fit
-from mdd_core.training.options import add_loop_arguments, loop_arguments, loop_options
+from mdd_core.training.options import add_loop_arguments, loop_options, options_from_args
 from mdd_core.vq.model import VQVAE
 from mdd_core.vq.tokenize import weights_hash
 
@@ -134,14 +134,7 @@ class MDDTrainOptions(ConfigBase):
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> MDDTrainOptions:
         """The options of parsed :func:`add_arguments` flags."""
-        return cls(vq=args.vq, sources=tuple(args.source), pipeline_out=args.pipeline_out,
-                   denoiser_config=args.denoiser_config, text_config=args.text_config,
-                   text_backbone=args.text_backbone, schedule_config=args.schedule_config, steps=args.steps,
-                   batch_size=args.batch_size, lr=args.lr, warmup=args.warmup, milestones=tuple(args.milestones),
-                   gamma=args.gamma, weight_decay=args.weight_decay, grad_clip=args.grad_clip,
-                   ema_decay=args.ema_decay, spans=args.spans, token_aug=args.token_aug, val_every=args.val_every,
-                   val_items=args.val_items, ckpt_every=args.ckpt_every, log_every=args.log_every,
-                   text_batch=args.text_batch, seed=args.seed, **loop_arguments(args))
+        return options_from_args(cls, args, sources=tuple(args.source))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -38,6 +38,7 @@ from mdd_core.errors import DatasetError
 from mdd_core.io import atomic_folder, atomic_write_text
 from mdd_core.training import ddp
 from mdd_core.training.loop import LoopConfig, fit
+from mdd_core.training.options import options_from_args
 from mdd_core.training.sampler import EpochSampler, shard
 
 PRESETS = ("tiny", "minilm", "paper")
@@ -86,13 +87,8 @@ class CaptionTrainOptions(ConfigBase):
         def resolved(path: str) -> str:
             return str(Path(path).resolve()) if path else ""
 
-        return cls(
-            frames=resolved(args.frames), dataset=resolved(args.dataset), preset=args.preset,
-            blip2=resolved(args.blip2), num_frames=args.num_frames, image_size=args.image_size, width=args.width,
-            layers=args.layers, patch_size=args.patch_size, crop=args.crop, steps=args.steps,
-            batch_size=args.batch_size, select=args.select, augment=args.augment, itc_weight=args.itc_weight,
-            lr=args.lr, warmup_steps=args.warmup_steps, weight_decay=args.weight_decay, grad_clip=args.grad_clip,
-            val_every=args.val_every, seed=args.seed, ckpt_every=args.ckpt_every)
+        return options_from_args(cls, args, frames=resolved(args.frames), dataset=resolved(args.dataset),
+                                 blip2=resolved(args.blip2))
 
 
 def _check_out(opts: CaptionTrainOptions, out: Path, resume: bool) -> None:

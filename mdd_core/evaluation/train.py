@@ -60,6 +60,7 @@ from mdd_core.io import atomic_folder, atomic_write_text, read_json
 from mdd_core.resources import preset_names, preset_path
 from mdd_core.training import ddp
 from mdd_core.training.loop import FitResult, LoopConfig, fit
+from mdd_core.training.options import options_from_args
 from mdd_core.training.sampler import EpochSampler
 
 VAL_WINDOWS = 1024  # fixed validation windows of the movement stage
@@ -102,12 +103,9 @@ class TrainEvalOptions(ConfigBase):
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> TrainEvalOptions:
         """The options of parsed :func:`add_arguments` flags (paths made absolute, ``--config`` presets found)."""
-        return cls(
-            dataset=_resolved(args.dataset), word_vectors=_resolved(args.word_vectors), backbone=args.backbone,
-            tagger=args.tagger, evaluator_config=_config_file(args.config), epochs_movement=args.epochs_movement,
-            epochs_match=args.epochs_match, batch_size=args.batch_size, batch_size_movement=args.batch_size_movement,
-            window=args.window, lr=args.lr, margin=args.margin, grad_clip=args.grad_clip, feat_bias=args.feat_bias,
-            feat_bias_applications=args.feat_bias_applications, seed=args.seed, select=args.select)
+        return options_from_args(cls, args, dataset=_resolved(args.dataset), word_vectors=_resolved(args.word_vectors),
+                                 evaluator_config=_config_file(args.config),
+                                 no_flag=("lambda_sparsity", "lambda_smooth"))
 
 
 # -- losses ------------------------------------------------------------------------------------------

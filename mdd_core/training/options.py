@@ -8,9 +8,13 @@ dataclass directly. The flags here, :func:`add_loop_arguments`, are the same in 
 from __future__ import annotations
 
 import argparse
-from typing import Any
+import dataclasses
+from typing import Any, TypeVar
 
 from mdd_core.training.loop import PRECISIONS
+
+O = TypeVar("O")
+LOOP_FIELDS = ("precision", "tf32", "compile", "workers")  # may be missing from a Namespace: their defaults
 
 
 def add_loop_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,16 +30,27 @@ def add_loop_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --resume: continue although the batch size, world size or schedule changed")
 
 
-def loop_arguments(args: argparse.Namespace) -> dict[str, Any]:
-    """The option fields of :func:`add_loop_arguments` but ``--allow-changes`` (a resume control), by
-    field name: ``precision``, ``tf32``, ``compile``, ``workers`` (defaults for arguments not given)."""
-    return {"precision": getattr(args, "precision", "fp32"), "tf32": getattr(args, "tf32", False),
-            "compile": getattr(args, "compile", False), "workers": getattr(args, "workers", 0)}
+def options_from_args(cls: type[O], args: argparse.Namespace, *, no_flag: tuple[str, ...] = (), **given: Any) -> O:
+    """The options dataclass ``cls`` of parsed flags: each field from ``given`` or else from the argument
+    of the same name (lists as tuples). A field with neither is an error, but for :data:`LOOP_FIELDS`
+    and those named in ``no_flag`` (they keep their defaults), so a renamed flag cannot silently leave
+    an option at its default."""
+    values = vars(args)
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if f.name in given:
+            kwargs[f.name] = given[f.name]
+        elif f.name in values:
+            value = values[f.name]
+            kwargs[f.name] = tuple(value) if isinstance(value, list) else value
+        elif f.name not in LOOP_FIELDS and f.name not in no_flag:
+            raise TypeError(f"{cls.__name__}.{f.name}: no such argument among the parsed flags")
+    return cls(**kwargs)
 
 
 def loop_options(opts: Any) -> dict[str, Any]:
-    """The :class:`LoopConfig` fields of :func:`add_loop_arguments`, from a trainer's options dataclass
-    (or a Namespace) that has ``precision``, ``tf32``, ``compile`` and ``workers`` (defaults if not)."""
-    fields = loop_arguments(opts)
-    fields["num_workers"] = fields.pop("workers")
-    return fields
+    """The :class:`LoopConfig` fields of :func:`add_loop_arguments` (but ``--allow-changes``, a resume
+    control) from a trainer's options dataclass, or a Namespace, with ``precision``, ``tf32``,
+    ``compile`` and ``workers`` (defaults for those it lacks)."""
+    return {"precision": getattr(opts, "precision", "fp32"), "tf32": getattr(opts, "tf32", False),
+            "compile": getattr(opts, "compile", False), "num_workers": getattr(opts, "workers", 0)}

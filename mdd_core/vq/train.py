@@ -28,7 +28,7 @@ from mdd_core.data.humanml3d import HumanML3DFolder
 from mdd_core.errors import DatasetError
 from mdd_core.training import ddp
 from mdd_core.training.loop import FitResult, LoopConfig, fit
-from mdd_core.training.options import add_loop_arguments, loop_arguments, loop_options
+from mdd_core.training.options import add_loop_arguments, loop_options, options_from_args
 from mdd_core.training.sampler import EpochSampler, shard
 from mdd_core.vq.losses import vq_loss
 from mdd_core.vq.model import VQVAE, VQVAEConfig
@@ -64,11 +64,7 @@ class VQTrainOptions(ConfigBase):
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> VQTrainOptions:
         """The options of parsed :func:`add_arguments` flags."""
-        return cls(data=args.data, config=args.config, steps=args.steps, batch_size=args.batch_size,
-                   window=args.window, lr=args.lr, warmup=args.warmup, milestones=tuple(args.milestones),
-                   gamma=args.gamma, commit=args.commit, positions_weight=args.positions_weight,
-                   ema_decay=args.ema_decay, val_every=args.val_every, val_clips=args.val_clips,
-                   ckpt_every=args.ckpt_every, log_every=args.log_every, seed=args.seed, **loop_arguments(args))
+        return options_from_args(cls, args)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
