@@ -102,3 +102,20 @@ def test_train_vq_gpu_options_on_cpu_and_the_resume_check(synthetic_dataset, tmp
     assert train.run(_args(synthetic_dataset, tmp_path / "run", tmp_path, *fast, "--resume", "--batch-size", "4",
                            "--allow-changes")) == 0
     assert "10 steps done" in capsys.readouterr().out
+
+
+def test_train_vq_from_python_options_equals_the_command(synthetic_dataset, tmp_path):
+    """Python callers build VQTrainOptions; the command's flags give the same options and the same weights."""
+    cfg = tmp_path / "tiny.json"
+    tiny_config().save(cfg)
+    opts = train.VQTrainOptions(data=str(synthetic_dataset), config=str(cfg), batch_size=8, steps=6, warmup=2,
+                                milestones=(4,), val_every=0, ckpt_every=3, log_every=3)
+    result = train.train_vq(opts, tmp_path / "py", device="cpu", progress=False)
+    assert (result.step, result.interrupted, result.is_main) == (6, False, True)
+    args = _args(synthetic_dataset, tmp_path / "cli", tmp_path, "--steps", "6", "--warmup", "2", "--milestones", "4",
+                 "--val-every", "0", "--ckpt-every", "3", "--log-every", "3")
+    assert train.VQTrainOptions.from_args(args) == opts
+    assert train.run(args) == 0
+    a = VQVAE.from_pretrained(tmp_path / "py" / "model").state_dict()
+    b = VQVAE.from_pretrained(tmp_path / "cli" / "model").state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
