@@ -126,8 +126,9 @@ def _header(rng: random.Random, text: str) -> str:
         if s.startswith("Frames") and rng.random() < 0.5:
             lines[k] = f"Frames: {value}"
             break
-        if s.startswith("CHANNELS") and rng.random() < 0.1:
-            lines[k] = s.replace(s.split()[1], value, 1)
+        if s.startswith("CHANNELS") and rng.random() < 0.1:  # an earlier mutation may have cut its count
+            parts = s.split()
+            lines[k] = " ".join(["CHANNELS", value, *parts[2:]])
             break
     return "\n".join(lines) + "\n"
 

@@ -90,3 +90,24 @@ def test_folder_import_reports_each_failure_and_goes_on(tmp_path: Path, capsys: 
     assert check_main([str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert f"FAIL {bad}:" in out and f"FAIL {deep}:" in out and "imported 1 files, failed 2" in out
+
+
+def test_the_fuzzer_runs_its_mutations_on_every_seed_without_failures():
+    """A short run of the README's fuzz command: every mutation (chained, as the fuzzer chains them)
+    on the committed seeds imports or is refused in one line; the mutators themselves never fail."""
+    from mdd_core.mocap.fuzz import run
+
+    counts = run(300, 1, CMU.parent)
+    classes = {k: v for k, v in counts.items() if "<-" not in k}
+    assert set(classes) <= {"imported", "refused"}, classes
+    assert sum(classes.values()) == 300 and classes.get("refused", 0) > 0
+
+
+def test_the_header_mutation_survives_a_channels_line_cut_by_an_earlier_mutation():
+    import random
+
+    from mdd_core.mocap.fuzz import MUTATIONS
+
+    text = "HIERARCHY\nROOT Hips\n{\n  CHANNELS\n}\nMOTION\n"
+    for seed in range(200):  # the CHANNELS branch is taken with probability 0.1 per line visited
+        MUTATIONS["header"](random.Random(seed), text)
