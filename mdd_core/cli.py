@@ -1,7 +1,8 @@
 """The ``mdd`` command line.
 
 Each subcommand lives in the module that does the work; that module exposes
-``add_arguments(parser)`` and ``run(args) -> int``. Modules are imported only when
+``add_arguments(parser)`` and ``run(args) -> int`` (or, for ``"module:name"``, one module holding several
+commands, ``add_name_arguments`` and ``run_name``). Modules are imported only when
 their command runs, so ``mdd --help`` stays fast and a missing optional dependency
 of one command does not break the others.
 
@@ -14,7 +15,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from mdd_core import __version__
 from mdd_core.errors import MDDError
@@ -37,9 +39,23 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "wmc": ("mdd_core.captioner.wmc", "render, caption, filter: an automatic-caption dataset from motions"),
     "generate": ("mdd_core.generate", "generate motion from a prompt with a trained pipeline"),
     "convert": ("mdd_core.convert_cmd", "convert a published checkpoint (T2M-GPT VQ-VAE, Guo's evaluator) to a folder"),
+    "edit": ("mdd_core.edit_cmd:edit", "regenerate a time range of a motion (npy or mocap file) from a prompt"),
+    "inbetween": ("mdd_core.edit_cmd:inbetween",
+                  "generate a transition from the end of one motion to the start of the next"),
+    "extend": ("mdd_core.edit_cmd:extend", "continue a motion (npy or mocap file) with a prompt"),
 }
 
 USER_ERRORS = (MDDError, ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError)
+
+
+def _entry(spec: str, what: str) -> Callable[[Any], Any]:
+    """A command's ``add_arguments`` or ``run`` (``what``) in its ``"module"``; for ``"module:name"``,
+    ``add_name_arguments`` or ``run_name``."""
+    module_name, _, name = spec.partition(":")
+    module = importlib.import_module(module_name)
+    if not name:
+        return getattr(module, what)
+    return getattr(module, f"add_{name}_arguments" if what == "add_arguments" else f"run_{name}")
 
 
 def build_parser(load_arguments_for: str | None = None) -> argparse.ArgumentParser:
@@ -54,8 +70,7 @@ def build_parser(load_arguments_for: str | None = None) -> argparse.ArgumentPars
         sp = sub.add_parser(name, help=help_text, description=help_text)
         sp.set_defaults(_module=module_name)
         if name == load_arguments_for:
-            module = importlib.import_module(module_name)
-            module.add_arguments(sp)
+            _entry(module_name, "add_arguments")(sp)
     return parser
 
 
@@ -69,8 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command is None:
             parser.print_help()
             return 0
-        module = importlib.import_module(args._module)
-        return int(module.run(args) or 0)
+        return int(_entry(args._module, "run")(args) or 0)
     except KeyboardInterrupt:
         print("mdd: interrupted", file=sys.stderr)
         return 130

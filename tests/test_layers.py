@@ -23,8 +23,8 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("data", {"data"}),
     ("training", {"training"}),
     ("models", {"vq", "text", "diffusion", "export", "evaluation", "captioner"}),
-    ("pipeline", {"pipeline", "timeline", "grounding"}),
-    ("front ends", {"generate", "worker", "eval_cmd", "train_cmd", "convert_cmd", "cli", "__main__"}),
+    ("pipeline", {"pipeline", "timeline", "grounding", "editing"}),
+    ("front ends", {"generate", "edit_cmd", "worker", "eval_cmd", "train_cmd", "convert_cmd", "cli", "__main__"}),
 ]
 RANK = {unit: i for i, (_, units) in enumerate(LAYERS) for unit in units}
 
