@@ -209,12 +209,17 @@ def _summary(out: EditResult, folder: Path, names: list[str]) -> str:
     a, b = out.generated
     worst = max((s.acceleration_ratio for row in out.seams for s in row), default=0.0)
     jumps = ", ".join(f"sample {i} at {f / out.fps:g} s" for i, f in out.jumps) or "none"
+    window = ""
+    if out.kind == "edit" and out.plan.frames < out.total_frames - out.plan.frames_per_token:
+        w = out.plan.start
+        window = (f"\nwindow: the clip is longer than one window; frames {w}-{w + out.plan.frames} "
+                  f"({w / out.fps:g}-{(w + out.plan.frames) / out.fps:g} s) around the range were encoded and sampled")
     return (f"{out.kind}: {len(out)} sample(s) of {out.total_frames} frames ({out.total_frames / out.fps:g} s); "
             f"frames {a}-{b} ({a / out.fps:g}-{b / out.fps:g} s) generated from {out.prompt!r}, "
             f"{sum(e - s for s, e, _, _ in out.kept)} kept -> {folder} ({', '.join(names[:4])}"
             f"{', ...' if len(names) > 4 else ''})\n"
             f"borders: largest acceleration {worst:.2f}x the 95th percentile of the other frames "
-            f"(blend over {out.blend_frames} frames); visible jumps: {jumps}")
+            f"(blend over {out.blend_frames} frames); visible jumps: {jumps}{window}")
 
 
 def run_edit(args: argparse.Namespace) -> int:

@@ -24,7 +24,8 @@ How the pieces are put together:
   rotation about Y and a translation fitted on the frames just before the generated part, its root
   pinned to the input's last kept frame. Only the generated frames come from the model: outside
   them the output is the input, before the part exactly, after it moved rigidly (rotated about Y
-  and translated) so that it continues from where the generated root ends.
+  and translated in XZ, so it stays on its floor) so that it continues from where the generated
+  root ends.
 * **Seams.** The generated frames carry the difference to the kept neighbour at each border, fading
   out over ``BLEND_FRAMES`` frames (an offset blend: the kept frames stay untouched and the motion
   is continuous at the border). ``seams`` holds ``physics.seam_statistics`` at each border.
@@ -48,7 +49,7 @@ from mdd_core.skeleton import get_skeleton
 
 CONTEXT_TOKENS = DEFAULT_OVERLAP_TOKENS  # 4 tokens = 0.8 s of kept motion fixed beside the generated part
 ANCHOR_FRAMES = 8  # kept frames the placement's rotation is fitted on (0.4 s)
-BLEND_FRAMES = 4  # the offset fades over this many generated frames at each border (measured, README)
+BLEND_FRAMES = 8  # the offset fades over this many generated frames at each border (0.4 s; measured, README)
 MIN_GENERATED_FRAMES = 8  # the shortest range, transition or extension (2 tokens, 0.4 s)
 KINDS = ("edit", "inbetween", "extend")
 
@@ -369,8 +370,10 @@ class EditResult:
 
     @property
     def segments(self) -> list[Segment]:
-        """One segment (the preview's title): what ``generate.write_outputs`` reads."""
-        return [Segment(self.prompt, self.total_frames / self.fps, 0, self.total_frames)]
+        """One segment (the preview's title: what was generated where): what ``generate.write_outputs`` reads."""
+        a, b = self.generated
+        title = f"{self.kind} {a / self.fps:g}-{b / self.fps:g} s: {self.prompt}"
+        return [Segment(title, self.total_frames / self.fps, 0, self.total_frames)]
 
     @property
     def seam_frames(self) -> list[int]:

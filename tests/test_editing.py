@@ -12,6 +12,7 @@ import pytest
 
 from mdd_core import cli
 from mdd_core.editing import (
+    BLEND_FRAMES,
     CONTEXT_TOKENS,
     MIN_GENERATED_FRAMES,
     edit_motion,
@@ -166,7 +167,11 @@ def test_an_edit_keeps_the_input_outside_the_range_without_a_jump(pipe, take):
     assert [s.frame for s in out.seams[0]] == [40, 100]
     assert not [s for row in out.seams for s in row if s.jump], out.seams
     record = out.describe()
-    assert record["generated"]["frames"] == 60 and record["kept_frames"] == 106 and record["blend_frames"] == 4
+    assert record["generated"]["frames"] == 60 and record["kept_frames"] == 106
+    assert record["blend_frames"] == BLEND_FRAMES
+    # the statistic sees a seam: spliced without the blend, the same samples jump at a border
+    raw = edit_motion(pipe, take, 40, 100, "a person jumps", samples=2, seed=0, steps=STEPS, blend_frames=0)
+    assert raw.jumps and np.array_equal(raw.joints[:, :40], out.joints[:, :40])
     # the same seed repeats exactly, another seed differs
     again = edit_motion(pipe, take, 40, 100, "a person jumps", samples=2, seed=0, steps=STEPS)
     assert np.array_equal(again.joints, out.joints)
@@ -230,7 +235,7 @@ def test_mdd_edit_writes_the_samples_and_the_record(tmp_path, capsys, take):
     assert (record["command"], record["input"], record["steps"], record["seed"]) == ("edit", str(TAKE), STEPS, 0)
     edit = record["edit"]
     assert edit["generated"]["start_frame"] == 40 and edit["generated"]["end_frame"] == 100
-    assert edit["kept_frames"] == 106 and edit["blend_frames"] == 4 and len(edit["seams"][0]) == 2
+    assert edit["kept_frames"] == 106 and edit["blend_frames"] == BLEND_FRAMES and len(edit["seams"][0]) == 2
     assert "visible jumps: none" in capsys.readouterr().out
 
 
