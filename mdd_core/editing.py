@@ -50,6 +50,7 @@ from mdd_core.skeleton import get_skeleton
 CONTEXT_TOKENS = DEFAULT_OVERLAP_TOKENS  # 4 tokens = 0.8 s of kept motion fixed beside the generated part
 ANCHOR_FRAMES = 8  # kept frames the placement's rotation is fitted on (0.4 s)
 BLEND_FRAMES = 8  # the offset fades over this many generated frames at each border (0.4 s; measured, README)
+MATCH_VELOCITY = True  # the blend also carries the border's velocity difference (measured, README)
 MIN_GENERATED_FRAMES = 8  # the shortest range, transition or extension (2 tokens, 0.4 s)
 KINDS = ("edit", "inbetween", "extend")
 
@@ -318,19 +319,41 @@ def fade(frames: int, margin: int) -> np.ndarray:
     return x * x * (3.0 - 2.0 * x)
 
 
-def splice(generated: np.ndarray, before: np.ndarray | None, after: np.ndarray | None, margin: int) -> np.ndarray:
-    """``generated`` (N, J, 3) carrying, at each border with kept motion, the difference between the kept frame
-    next to it and ``generated``'s own frame there, fading out over ``margin`` frames.
+Border = tuple[np.ndarray, np.ndarray]  # (kept frames, generated frames at the same times), each (K, J, 3)
 
-    ``before`` is (kept frame before, generated's frame at that time) and ``after`` (kept frame after, generated's
-    frame at that time), each (2, J, 3), or None where nothing is kept on that side.
+
+def _border(kept: np.ndarray, generated: np.ndarray, frames: int = 2) -> Border:
+    """The border's last (``kept`` before the part) or first (after it) frames, at most ``frames``: see ``splice``."""
+    k = min(frames, len(kept), len(generated))
+    return kept[:k], generated[:k]
+
+
+def splice(generated: np.ndarray, before: Border | None, after: Border | None, margin: int,
+           velocity: bool = MATCH_VELOCITY) -> np.ndarray:
+    """``generated`` (N, J, 3) carrying, at each border with kept motion, the difference between the kept motion
+    next to it and ``generated``'s own there, fading out over ``margin`` frames (``fade``).
+
+    ``before`` holds the kept frames just before the part and ``generated``'s frames at the same times (time
+    order), ``after`` those just after it; None where nothing is kept on that side. With two frames and
+    ``velocity``, the difference in velocity is carried too (growing with the distance from the border, then
+    fading), so that the joints leave the kept frame at its own speed.
     """
     out = generated.astype(np.float64)
     n = len(out)
-    if before is not None and margin:
-        out += fade(n, margin)[:, None, None] * (before[0] - before[1])[None]
-    if after is not None and margin:
-        out += fade(n, margin)[::-1, None, None] * (after[0] - after[1])[None]
+    if not margin:
+        return out
+    k = np.arange(1, n + 1, dtype=np.float64)[:, None, None]  # frames from the border
+    for side, weights in ((before, fade(n, margin)), (after, fade(n, margin)[::-1])):
+        if side is None:
+            continue
+        kept, gen = (np.asarray(x, dtype=np.float64) for x in side)
+        near = -1 if side is before else 0  # the kept frame next to the part
+        offset = (kept[near] - gen[near])[None]
+        if velocity and len(kept) >= 2:
+            dv = (kept[-1] - kept[-2]) - (gen[-1] - gen[-2])  # per frame, in time order
+            steps = k if side is before else -k[::-1]
+            offset = offset + steps * dv[None]
+        out += weights[:, None, None] * offset
     return out
 
 
@@ -435,7 +458,7 @@ def _seams(joints: np.ndarray, frames: list[int], fps: float) -> list[list[SeamS
 
 
 def edit_motion(pipe: Any, joints: np.ndarray, begin: int, end: int, prompt: str, *, context: int = CONTEXT_TOKENS,
-                blend_frames: int = BLEND_FRAMES, **sampling: Any) -> EditResult:
+                blend_frames: int = BLEND_FRAMES, velocity: bool = MATCH_VELOCITY, **sampling: Any) -> EditResult:
     """Regenerate frames ``begin .. end`` (end -1: to the clip's end) of ``joints`` (T, 22, 3) from ``prompt``.
 
     The frames before ``begin`` are the input's exactly; those from ``end`` on are the input's moved rigidly
@@ -464,9 +487,10 @@ def edit_motion(pipe: Any, joints: np.ndarray, begin: int, end: int, prompt: str
             place = fit_placement(g[end - w:end - w + k], joints[end:end + k], pin=0)
             g, tail = place.apply(g), None
         after = joints[end:] if tail is None else tail.apply(joints[end:])
+        k = min(2, begin - w)
         middle = splice(g[begin - w:end - w],
-                        np.stack([joints[begin - 1], g[begin - w - 1]]) if begin > 0 else None,
-                        np.stack([after[0], g[end - w]]) if end < n_frames else None, blend_frames)
+                        (joints[begin - k:begin], g[begin - w - k:begin - w]) if begin > 0 else None,
+                        _border(after, g[end - w:]) if end < n_frames else None, blend_frames, velocity)
         rows.append(np.concatenate([joints[:begin], middle, after]).astype(np.float32))
         moved.append({"generated": place.as_dict(), **({"after": tail.as_dict()} if tail is not None else {})})
     result = np.stack(rows)
@@ -477,7 +501,8 @@ def edit_motion(pipe: Any, joints: np.ndarray, begin: int, end: int, prompt: str
 
 
 def inbetween_motion(pipe: Any, a: np.ndarray, b: np.ndarray, new_frames: int, prompt: str, *,
-                     context: int = CONTEXT_TOKENS, blend_frames: int = BLEND_FRAMES, **sampling: Any) -> EditResult:
+                     context: int = CONTEXT_TOKENS, blend_frames: int = BLEND_FRAMES, velocity: bool = MATCH_VELOCITY,
+                     **sampling: Any) -> EditResult:
     """A transition of ``new_frames`` from the end of clip ``a`` to the start of clip ``b`` (each (T, 22, 3)).
 
     The output is A exactly, the transition, then B moved rigidly (rotated about Y, translated) to start where
@@ -498,7 +523,7 @@ def inbetween_motion(pipe: Any, a: np.ndarray, b: np.ndarray, new_frames: int, p
         k = _anchor(plan.after)
         then = fit_placement(b[:k], g[e:e + k], pin=0, vertical=False)
         b_moved = then.apply(b)
-        middle = splice(g[s:e], np.stack([a[-1], g[s - 1]]), np.stack([b_moved[0], g[e]]), blend_frames)
+        middle = splice(g[s:e], (a[-2:], g[s - 2:s]), (b_moved[:2], g[e:e + 2]), blend_frames, velocity)
         rows.append(np.concatenate([a, middle, b_moved]).astype(np.float32))
         moved.append({"generated": place.as_dict(), "B": then.as_dict()})
     result = np.stack(rows)
@@ -509,7 +534,7 @@ def inbetween_motion(pipe: Any, a: np.ndarray, b: np.ndarray, new_frames: int, p
 
 
 def extend_motion(pipe: Any, joints: np.ndarray, new_frames: int, prompt: str, *, context: int = CONTEXT_TOKENS,
-                  blend_frames: int = BLEND_FRAMES, **sampling: Any) -> EditResult:
+                  blend_frames: int = BLEND_FRAMES, velocity: bool = MATCH_VELOCITY, **sampling: Any) -> EditResult:
     """``new_frames`` more after the end of ``joints`` (T, 22, 3): the clip's last tokens fixed at the window's
     start, the rest sampled from ``prompt``; the output is the input exactly, then the new part."""
     joints = np.asarray(joints, dtype=np.float32)
@@ -523,7 +548,7 @@ def extend_motion(pipe: Any, joints: np.ndarray, new_frames: int, prompt: str, *
         k = _anchor(s)
         place = fit_placement(g[s - k:s], joints[t - k:], pin=k - 1)
         g = place.apply(g)
-        middle = splice(g[s:], np.stack([joints[-1], g[s - 1]]), None, blend_frames)
+        middle = splice(g[s:], (joints[-2:], g[s - 2:s]), None, blend_frames, velocity)
         rows.append(np.concatenate([joints, middle]).astype(np.float32))
         moved.append({"generated": place.as_dict()})
     result = np.stack(rows)

@@ -115,10 +115,19 @@ def test_the_splice_meets_the_kept_frames_and_fades_out():
     weights = fade(10, 4)
     assert weights[0] > 0.85 and np.all(weights[4:] == 0) and np.all(np.diff(weights) <= 0)
     generated = np.zeros((10, 22, 3))
-    before = np.stack([np.ones((22, 3)), np.zeros((22, 3))])  # the kept frame is 1 m away
+    before = (np.ones((1, 22, 3)), np.zeros((1, 22, 3)))  # the kept frame is 1 m away
     out = splice(generated, before, None, 4)
     assert out[0, 0, 0] > 0.85 and np.all(out[4:] == 0)
     assert np.array_equal(splice(generated, before, None, 0), generated)
+    # kept frames moving at 0.1 m per frame into a still generated part: the part leaves at that speed ...
+    kept = np.stack([np.full((22, 3), -0.1), np.zeros((22, 3))])
+    out = splice(generated, (kept, np.zeros((2, 22, 3))), None, 8)
+    assert abs(out[0, 0, 0] - 0.1) < 0.005 and np.all(out[8:] == 0)
+    # ... and arrives at a kept part after it at its speed (0 then 0.1)
+    out = splice(generated, None, (-kept[::-1], np.zeros((2, 22, 3))), 8)
+    assert abs(out[-1, 0, 0] + 0.1) < 0.005 and np.all(out[:2] == 0)
+    assert np.array_equal(splice(generated, (kept, np.zeros((2, 22, 3))), None, 8, velocity=False),
+                          splice(generated, (kept[1:], np.zeros((1, 22, 3))), None, 8))
 
 
 def test_inputs_are_read_or_refused_naming_the_file(tmp_path):
