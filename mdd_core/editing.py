@@ -26,9 +26,10 @@ How the pieces are put together:
   them the output is the input, before the part exactly, after it moved rigidly (rotated about Y
   and translated in XZ, so it stays on its floor) so that it continues from where the generated
   root ends.
-* **Seams.** The generated frames carry the difference to the kept neighbour at each border, fading
-  out over ``BLEND_FRAMES`` frames (an offset blend: the kept frames stay untouched and the motion
-  is continuous at the border). ``seams`` holds ``physics.seam_statistics`` at each border.
+* **Seams.** The generated frames carry the difference in position and velocity to the kept
+  neighbour at each border, fading out over ``BLEND_FRAMES`` frames (an offset blend: the kept
+  frames stay untouched, and the joints leave or reach them at their own speed). ``seams`` holds
+  ``physics.seam_statistics`` at each border; ``benchmarks/edit_seams.py`` measured the margin.
 """
 
 from __future__ import annotations
