@@ -248,6 +248,33 @@ def test_mdd_edit_writes_the_samples_and_the_record(tmp_path, capsys, take):
     assert "visible jumps: none" in capsys.readouterr().out
 
 
+@needs_model
+def test_mdd_inbetween_and_extend_and_a_long_clip(tmp_path, capsys, take):
+    b = read_motion(OTHER)
+    common = ["--steps", "2", "--format", "npy", "--quiet"]
+    assert cli.main(["inbetween", str(TAKE), str(OTHER), "--seconds", "1.5", "--prompt", "a person walks forward",
+                     "--out", str(tmp_path / "ib"), *common]) == 0
+    joints = np.load(tmp_path / "ib" / "sample_00.npy")
+    assert joints.shape == (166 + 32 + 134, 22, 3) and np.array_equal(joints[:166], take)  # 1.5 s: 8 tokens
+    np.testing.assert_allclose(pair_distances(joints[198:]), pair_distances(b), atol=1e-4)
+    record = json.loads((tmp_path / "ib" / "generation.json").read_text())
+    assert (record["command"], record["A"], record["B"]) == ("inbetween", str(TAKE), str(OTHER))
+    assert [k["source"] for k in record["edit"]["kept"]] == ["A", "B"] and "B" in record["edit"]["moved"][0]
+    assert cli.main(["extend", str(OTHER), "--seconds", "2", "--prompt", "a person sits down",
+                     "--out", str(tmp_path / "ex"), *common]) == 0
+    joints = np.load(tmp_path / "ex" / "sample_00.npy")
+    assert joints.shape == (174, 22, 3) and np.array_equal(joints[:134], b)
+    # a clip longer than one window: edited in the window around the range, and the command says so
+    second = take - take[0, 0] * np.array([1, 0, 1]) + take[-1, 0] * np.array([1, 0, 1])
+    np.save(tmp_path / "long.npy", np.concatenate([take, second]).astype(np.float32))
+    capsys.readouterr()
+    assert cli.main(["edit", str(tmp_path / "long.npy"), "--range", "10:12", "--prompt", "a person jumps",
+                     "--out", str(tmp_path / "long"), *common]) == 0
+    assert "window: the clip is longer than one window" in capsys.readouterr().out
+    joints = np.load(tmp_path / "long" / "sample_00.npy")
+    assert joints.shape == (332, 22, 3) and np.array_equal(joints[:200], np.load(tmp_path / "long.npy")[:200])
+
+
 def _bad(tmp_path: Path) -> dict[str, Path]:
     np.save(tmp_path / "flat.npy", np.zeros((50, 3), dtype=np.float32))
     (tmp_path / "junk.bvh").write_text("HIERARCHY\nnonsense\n")
