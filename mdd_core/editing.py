@@ -53,7 +53,6 @@ ANCHOR_FRAMES = 8  # kept frames the placement's rotation is fitted on (0.4 s)
 BLEND_FRAMES = 8  # the offset fades over this many generated frames at each border (0.4 s; measured, README)
 MATCH_VELOCITY = True  # the blend also carries the border's velocity difference (measured, README)
 MIN_GENERATED_FRAMES = 8  # the shortest range, transition or extension (2 tokens, 0.4 s)
-KINDS = ("edit", "inbetween", "extend")
 
 
 # ---------------------------------------------------------------------------
@@ -179,7 +178,7 @@ def plan_edit(clip_frames: int, begin: int, end: int, limits: ModelLimits, conte
     fps, fpt = limits.fps, limits.frames_per_token
     end = clip_frames if end == -1 else end
     where = f"range {begin / fps:g}:{end / fps:g} s"
-    if begin >= clip_frames or end > clip_frames:
+    if begin < 0 or begin >= clip_frames or end > clip_frames:
         raise ValueError(f"{where}: outside the clip ({clip_frames} frames, {clip_frames / fps:g} s)")
     if end - begin < MIN_GENERATED_FRAMES:
         raise ValueError(f"{where}: too short; edit at least {MIN_GENERATED_FRAMES / fps:g} s")
