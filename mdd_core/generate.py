@@ -203,9 +203,22 @@ def write_outputs(out, folder: Path, formats: list[str]) -> list[Path]:
 
 
 def _move_into(tmp: Path, folder: Path) -> None:
-    """Every complete file of ``tmp`` renamed into ``folder`` (the same file system), then ``tmp`` removed."""
-    for path in sorted(tmp.iterdir()):
-        os.replace(path, folder / path.name)
+    """Every complete file of ``tmp`` renamed into ``folder`` (the same file system), then ``tmp`` removed.
+
+    Should a rename fail half-way, the files this call added are taken out again, so that the folder
+    holds the whole set or none of it (a file it replaced from an earlier run is gone either way)."""
+    added: list[Path] = []
+    try:
+        for path in sorted(tmp.iterdir()):
+            target = folder / path.name
+            new = not target.exists()
+            os.replace(path, target)
+            if new:
+                added.append(target)
+    except OSError:
+        for target in added:
+            target.unlink(missing_ok=True)
+        raise
     tmp.rmdir()
 
 
@@ -229,7 +242,10 @@ def run(args: argparse.Namespace) -> int:
         pipe = MDDPipeline.from_pretrained(model, device=device)
         pipe.set_progress_bar_config(disable=args.quiet)
         out = run_request(pipe, request)
-        files = write_outputs(out, tmp, formats)
+        try:
+            files = write_outputs(out, tmp, formats)
+        except OSError as exc:  # a full disk or a folder gone read-only: the user's to fix, one line
+            raise ValueError(f"--out {folder}: writing the outputs failed ({exc.strerror or exc})") from None
         record = {
             "prompt": request.name, "segments": [{"prompt": s.prompt, "seconds": s.seconds, "frames": s.frames}
                                                  for s in out.segments],
@@ -241,8 +257,11 @@ def run(args: argparse.Namespace) -> int:
             "files": [p.name for p in files], "tokens": out.tokens.tolist(),
             "training_data": pipe.training_data,
         }  # fmt: skip
-        atomic_write_text(tmp / "generation.json", json.dumps(record, indent=1) + "\n")
-        _move_into(tmp, folder)
+        try:
+            atomic_write_text(tmp / "generation.json", json.dumps(record, indent=1) + "\n")
+            _move_into(tmp, folder)
+        except OSError as exc:
+            raise ValueError(f"--out {folder}: writing the outputs failed ({exc.strerror or exc})") from None
         done = True
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

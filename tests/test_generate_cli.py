@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import re
 
@@ -92,3 +93,66 @@ def test_missing_or_invalid_model_folder(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "the default model is not in this installation" in err and str(tmp_path / "default_model") in err
     assert not (tmp_path / "o").exists()
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("mdd generate: error: "), err
+    return err
+
+
+def test_an_out_that_is_a_file_is_refused_and_left_alone(model, tmp_path, capsys):
+    target = tmp_path / "taken"
+    target.write_text("mine")
+    assert cli.main(["generate", "walk", "--model", str(model), "--out", str(target), "--steps", "1"]) == 2
+    assert "exists and is not a folder" in _one_line_error(capsys) and target.read_text() == "mine"
+
+
+def test_mp4_without_ffmpeg_is_refused_before_generating(model, tmp_path, capsys, monkeypatch):
+    from mdd_core.export import preview
+
+    monkeypatch.setattr(preview, "ffmpeg_executable", lambda: None)
+    out = tmp_path / "o"
+    assert cli.main(["generate", "walk", "--model", str(model), "--out", str(out), "--format", "npy,mp4"]) == 2
+    assert "needs ffmpeg" in _one_line_error(capsys) and not out.exists()
+
+
+def test_a_folder_that_cannot_be_written_is_refused_before_generating(model, tmp_path, capsys, monkeypatch):
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(generate.tempfile, "mkdtemp", read_only)
+    out = tmp_path / "o"
+    assert cli.main(["generate", "walk", "--model", str(model), "--out", str(out), "--quiet"]) == 2
+    assert "cannot write there (Read-only file system)" in _one_line_error(capsys)
+
+
+@pytest.mark.parametrize("when", ["writing a sample", "moving into place"])
+def test_a_full_disk_while_writing_leaves_nothing(model, tmp_path, capsys, monkeypatch, when):
+    """Some files are written, then the disk fills: one line, exit 2, and no partial output anywhere."""
+    real_write, real_replace = generate.write_outputs, generate.os.replace
+    calls = []
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def write_then_fail(out, folder, formats):
+        real_write(out, folder, ["npy"])  # complete files in the temporary folder ...
+        full()  # ... then the next one fails
+
+    def replace_then_fail(src, dst):
+        calls.append(dst)
+        if len(calls) > 1:
+            full()
+        real_replace(src, dst)
+
+    if when == "writing a sample":
+        monkeypatch.setattr(generate, "write_outputs", write_then_fail)
+    else:
+        monkeypatch.setattr(generate.os, "replace", replace_then_fail)
+    out = tmp_path / "o"
+    argv = ["generate", "walk", "--model", str(model), "--out", str(out), "--steps", "1", "--samples", "2",
+            "--format", "npy", "--quiet"]
+    assert cli.main(argv) == 2
+    assert "writing the outputs failed (No space left on device)" in _one_line_error(capsys)
+    assert not out.exists()  # what was moved in is taken out again, and the folder it made is gone too
