@@ -22,7 +22,6 @@ Errors are one line on stderr with exit code 2 (``mdd_core.cli``).
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 from pathlib import Path
 from typing import Any
@@ -43,11 +42,9 @@ from mdd_core.generate import (
     GIF_PANEL_FRAMES_LIMIT,
     _formats,
     _model_limits,
-    _move_into,
     _writable_folder,
-    write_outputs,
+    save_outputs,
 )
-from mdd_core.io import atomic_write_text
 from mdd_core.request import ModelLimits
 from mdd_core.resources import DEFAULT_MODEL_DIR
 from mdd_core.validation import check_samples, check_scale, check_seed, check_steps
@@ -180,10 +177,8 @@ def _run(args: argparse.Namespace, kind: str) -> int:
             out = inbetween_motion(pipe, a, b, new_frames, prompt, **options)
         else:
             out = extend_motion(pipe, joints, new_frames, prompt, **options)
-        files = write_outputs(out, tmp, formats)
-        record = _record(out, pipe, model, inputs, sampling, [p.name for p in files])
-        atomic_write_text(tmp / "generation.json", json.dumps(record, indent=1) + "\n")
-        _move_into(tmp, folder)
+        files = save_outputs(out, tmp, folder, formats,
+                             lambda files: _record(out, pipe, model, inputs, sampling, [p.name for p in files]))
         done = True
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

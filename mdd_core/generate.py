@@ -30,6 +30,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -222,6 +223,34 @@ def _move_into(tmp: Path, folder: Path) -> None:
     tmp.rmdir()
 
 
+def save_outputs(out, tmp: Path, folder: Path, formats: list[str], record: Callable[[list[Path]], dict]) -> list[Path]:
+    """``write_outputs`` into ``tmp``, ``generation.json`` from ``record(files)``, then all moved into ``folder``.
+
+    A full disk or a folder gone read-only is the user's to fix: one line naming ``--out``."""
+    try:
+        files = write_outputs(out, tmp, formats)
+        atomic_write_text(tmp / "generation.json", json.dumps(record(files), indent=1) + "\n")
+        _move_into(tmp, folder)
+    except OSError as exc:
+        raise ValueError(f"--out {folder}: writing the outputs failed ({exc.strerror or exc})") from None
+    return files
+
+
+def _record(model: Path, pipe, request: GenerationRequest, out, files: list[Path]) -> dict:
+    """``generation.json`` of a generate run."""
+    return {
+        "prompt": request.name, "segments": [{"prompt": s.prompt, "seconds": s.seconds, "frames": s.frames}
+                                             for s in out.segments],
+        "model": str(model), "frames": out.total_frames, "fps": out.fps, "seconds": out.total_frames / out.fps,
+        "samples": request.samples, "scale": pipe.sampling["scale"] if request.scale is None else request.scale,
+        "steps": pipe.sampling["steps"] if request.steps is None else request.steps,
+        "guidance": pipe.sampling["guidance"] if request.guidance is None else request.guidance,
+        "overlap_tokens": out.overlap_tokens, "windows": len(out.windows), "seed": out.seed,
+        "files": [p.name for p in files], "tokens": out.tokens.tolist(),
+        "training_data": pipe.training_data,
+    }  # fmt: skip
+
+
 def run(args: argparse.Namespace) -> int:
     formats = _formats(args.format)
     model = Path(args.model)
@@ -242,26 +271,7 @@ def run(args: argparse.Namespace) -> int:
         pipe = MDDPipeline.from_pretrained(model, device=device)
         pipe.set_progress_bar_config(disable=args.quiet)
         out = run_request(pipe, request)
-        try:
-            files = write_outputs(out, tmp, formats)
-        except OSError as exc:  # a full disk or a folder gone read-only: the user's to fix, one line
-            raise ValueError(f"--out {folder}: writing the outputs failed ({exc.strerror or exc})") from None
-        record = {
-            "prompt": request.name, "segments": [{"prompt": s.prompt, "seconds": s.seconds, "frames": s.frames}
-                                                 for s in out.segments],
-            "model": str(model), "frames": out.total_frames, "fps": out.fps, "seconds": out.total_frames / out.fps,
-            "samples": request.samples, "scale": pipe.sampling["scale"] if request.scale is None else request.scale,
-            "steps": pipe.sampling["steps"] if request.steps is None else request.steps,
-            "guidance": pipe.sampling["guidance"] if request.guidance is None else request.guidance,
-            "overlap_tokens": out.overlap_tokens, "windows": len(out.windows), "seed": out.seed,
-            "files": [p.name for p in files], "tokens": out.tokens.tolist(),
-            "training_data": pipe.training_data,
-        }  # fmt: skip
-        try:
-            atomic_write_text(tmp / "generation.json", json.dumps(record, indent=1) + "\n")
-            _move_into(tmp, folder)
-        except OSError as exc:
-            raise ValueError(f"--out {folder}: writing the outputs failed ({exc.strerror or exc})") from None
+        files = save_outputs(out, tmp, folder, formats, lambda files: _record(model, pipe, request, out, files))
         done = True
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
