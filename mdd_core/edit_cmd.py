@@ -22,7 +22,6 @@ Errors are one line on stderr with exit code 2 (``mdd_core.cli``).
 from __future__ import annotations
 
 import argparse
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -39,11 +38,11 @@ from mdd_core.editing import (
 from mdd_core.generate import (
     DEFAULT_FORMATS,
     FORMATS,
-    GIF_PANEL_FRAMES_LIMIT,
     _formats,
     _model_limits,
-    _writable_folder,
+    check_gif_budget,
     save_outputs,
+    staged_output,
 )
 from mdd_core.request import ModelLimits
 from mdd_core.resources import DEFAULT_MODEL_DIR
@@ -157,14 +156,8 @@ def _run(args: argparse.Namespace, kind: str) -> int:
         new_frames = _seconds(args, limits)
         plan = _flag(plan_extend, len(joints), new_frames, limits)
         inputs, total = {"input": str(args.input)}, len(joints) + new_frames
-    if "gif" in formats and total * sampling["samples"] > GIF_PANEL_FRAMES_LIMIT:
-        raise ValueError(f"--format gif: {sampling['samples']} sample(s) x {total} frames is more than a GIF preview "
-                         f"holds ({GIF_PANEL_FRAMES_LIMIT} frames in all); use png or mp4, or fewer samples")
-    folder = Path(args.out)
-    created = not folder.exists()
-    tmp = _writable_folder(folder)
-    done = False
-    try:
+    check_gif_budget(formats, total, sampling["samples"])
+    with staged_output(args.out) as (folder, tmp):
         from mdd_core.editing import edit_motion, extend_motion, inbetween_motion
         from mdd_core.pipeline import MDDPipeline, torch_device
 
@@ -179,11 +172,6 @@ def _run(args: argparse.Namespace, kind: str) -> int:
             out = extend_motion(pipe, joints, new_frames, prompt, **options)
         files = save_outputs(out, tmp, folder, formats,
                              lambda files: _record(out, pipe, model, inputs, sampling, [p.name for p in files]))
-        done = True
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if created and not done and folder.is_dir() and not any(folder.iterdir()):
-            folder.rmdir()  # a failed run leaves no trace, not even the folder it made
     print(_summary(out, folder, [p.name for p in files]))
     return 0
 

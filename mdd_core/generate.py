@@ -26,11 +26,12 @@ complete. Errors are one line on stderr with exit code 2 (``mdd_core.cli``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -150,6 +151,31 @@ def _writable_folder(folder: Path) -> Path:
         raise ValueError(f"--out {folder}: cannot write there ({exc.strerror or type(exc).__name__})") from None
 
 
+@contextlib.contextmanager
+def staged_output(out: str | Path) -> Iterator[tuple[Path, Path]]:
+    """``(folder, tmp)``: ``--out`` checked writable and a temporary folder inside it for the files.
+
+    The temporary folder always goes; on failure so does ``folder`` if this made it and it is empty."""
+    folder = Path(out)
+    created = not folder.exists()
+    tmp = _writable_folder(folder)
+    done = False
+    try:
+        yield folder, tmp
+        done = True
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if created and not done and folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()  # a failed run leaves no trace, not even the folder it made
+
+
+def check_gif_budget(formats: list[str], frames: int, samples: int) -> None:
+    """A GIF preview holds ``GIF_PANEL_FRAMES_LIMIT`` frames over all samples: refused before the model loads."""
+    if "gif" in formats and frames * samples > GIF_PANEL_FRAMES_LIMIT:
+        raise ValueError(f"--format gif: {samples} sample(s) x {frames} frames is more than a GIF preview holds "
+                         f"({GIF_PANEL_FRAMES_LIMIT} frames in all); use png or mp4, or fewer samples")
+
+
 def _save_npy(path: Path, array: np.ndarray) -> None:
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.save(f, array)
@@ -256,14 +282,8 @@ def run(args: argparse.Namespace) -> int:
     model = Path(args.model)
     limits = _model_limits(model)
     request = build_request(args, limits)
-    if "gif" in formats and request.frames * request.samples > GIF_PANEL_FRAMES_LIMIT:
-        raise ValueError(f"--format gif: {request.samples} sample(s) x {request.frames} frames is more than a GIF "
-                         f"preview holds ({GIF_PANEL_FRAMES_LIMIT} frames in all); use png or mp4, or fewer samples")
-    folder = Path(args.out)
-    created = not folder.exists()
-    tmp = _writable_folder(folder)
-    done = False
-    try:
+    check_gif_budget(formats, request.frames, request.samples)
+    with staged_output(args.out) as (folder, tmp):
         from mdd_core.pipeline import MDDPipeline, torch_device
         from mdd_core.timeline import floor_summary, run_request
 
@@ -272,11 +292,6 @@ def run(args: argparse.Namespace) -> int:
         pipe.set_progress_bar_config(disable=args.quiet)
         out = run_request(pipe, request)
         files = save_outputs(out, tmp, folder, formats, lambda files: _record(model, pipe, request, out, files))
-        done = True
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if created and not done and folder.is_dir() and not any(folder.iterdir()):
-            folder.rmdir()  # a failed run leaves no trace, not even the folder it made
     names = [p.name for p in files]
     print(f"generate: {request.samples} sample(s) of {out.total_frames} frames ({out.total_frames / out.fps:g} s), "
           f"{len(out.segments)} segment(s) in {len(out.windows)} window(s) -> {folder} "
