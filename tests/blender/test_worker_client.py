@@ -54,3 +54,43 @@ def test_cancel_of_a_worker_that_does_not_answer_kills_it(tmp_path):
     assert job.status_text == "MDD: cancelling..."
     assert _until_finished(job, timeout=10) == "cancelled" and not client.alive
     client.close()
+
+
+def _fake_worker(tmp_path, body: str):
+    """An executable standing in for ``<python> -m mdd_core.worker``: says it is ready, then ``body``."""
+    fake = tmp_path / "python"
+    fake.write_text(f'#!{sys.executable}\nimport json, sys, time\n'
+                    'print(json.dumps({"event": "ready", "device": "cpu"}), flush=True)\n' + body)
+    fake.chmod(0o755)
+    return fake
+
+
+def test_a_silent_worker_is_pinged_then_killed_and_the_next_request_gets_a_fresh_one(tmp_path):
+    """Its reader hangs (reads lines, never answers, not even a ping): the job fails in one line, the
+    worker is killed, and ``shared_worker`` starts a new process for the next request."""
+    from blender_addon.worker_client import shared_worker
+
+    fake = _fake_worker(tmp_path, "for line in sys.stdin:\n    pass\n")
+    client = shared_worker(str(fake))
+    job = GenerationJob(client, GenerationRequest((("a person walks", 40),), steps=2), ping_after=0.3,
+                        dead_after=0.5)
+    assert _until_finished(job, timeout=10) == "failed"
+    assert "stopped answering (no reply to a ping in 0.5 s)" in job.error and "\n" not in job.error
+    assert not client.alive
+    again = shared_worker(str(fake))
+    assert again is not client and again.alive
+    again.kill()
+
+
+def test_a_worker_that_dies_mid_generation_fails_the_job_with_its_last_words(tmp_path):
+    body = ('line = sys.stdin.readline()\nrid = json.loads(line)["id"]\n'
+            'print(json.dumps({"event": "progress", "id": rid, "step": 1, "total": 2}), flush=True)\n'
+            'print("CUDA out of memory", file=sys.stderr, flush=True)\nsys.exit(3)\n')
+    client = WorkerClient(str(_fake_worker(tmp_path, body)))
+    job = GenerationJob(client, GenerationRequest((("a person walks", 40),), steps=2))
+    assert _until_finished(job, timeout=10) == "failed" and job.step == 1
+    assert "exited with code 3: CUDA out of memory" in job.error
+    assert "needs mdd_core" not in job.error  # it was ready: the hint about the Python would mislead
+    with pytest.raises(WorkerError, match="exited with code 3"):
+        job.wait()
+    client.close()
