@@ -18,7 +18,9 @@ and often drifts up into the same static codes in its middle.
 * The floor is the motion's own: the median height of the lowest foot joint over the support frames
   (foot still, ``physics.lowest_foot``) of the timeline so far, this window included, but never more
   than ``MAX_FLOOR_M`` above y = 0 (HumanML3D's floor, which a first window could already float over).
-* A flight phase (feet moving) is never moved: a run must hold ``MIN_SUPPORT_FRAMES`` still frames.
+* A flight phase (feet moving) is not moved: a run must hold ``MIN_SUPPORT_FRAMES`` still frames,
+  unless it lasts longer than ``MAX_FLIGHT_S`` (no jump's flight does): then the body floats, and
+  the run is lowered as a whole until its lowest moment meets the floor.
 * The shift rises from 0 where the foot was last at the floor's height, follows the support frames'
   heights, is interpolated between them and falls back to 0 where the foot is down again, so the
   grounded frames join the window's own smoothly.
@@ -38,7 +40,8 @@ from mdd_core.representation import features_to_joints
 from mdd_core.skeleton import SkeletonDef, get_skeleton
 
 GROUND_TOLERANCE_M = CONTACT_HEIGHT_M  # a still foot this far off the motion's floor is off it (5 cm)
-MIN_SUPPORT_FRAMES = 4  # a tail with fewer still-foot frames is a flight phase (a jump), left alone
+MIN_SUPPORT_FRAMES = 4  # a tail with fewer still-foot frames is a flight phase (a jump), left alone ...
+MAX_FLIGHT_S = 1.0  # ... unless it lasts longer than any jump's flight (~0.5-0.8 s): then the body floats
 SMOOTH_FRAMES = 5  # moving average of the shift: no kink where it starts
 MAX_FLOOR_M = CONTACT_HEIGHT_M  # the motion's floor is never taken higher than this above y = 0 (HumanML3D's)
 MIN_SHIFT_M = 0.01  # a token whose frames move less keeps its code (re-encoding is not free)
@@ -76,7 +79,8 @@ def shift_height(features: np.ndarray, offset: np.ndarray, skeleton: str | Skele
 
 
 def floor_shift(heights: np.ndarray, support: np.ndarray, floor: float, start: int = 0,
-                tolerance: float = GROUND_TOLERANCE_M, min_support: int = MIN_SUPPORT_FRAMES) -> np.ndarray:
+                tolerance: float = GROUND_TOLERANCE_M, min_support: int = MIN_SUPPORT_FRAMES,
+                max_flight: int | None = None) -> np.ndarray:
     """The per-frame shift ``(T,)`` that puts still feet standing off the floor back on it (zeros: none).
 
     A run is a stretch of frames, from ``start`` on, whose lowest foot is more than ``tolerance``
@@ -84,6 +88,10 @@ def floor_shift(heights: np.ndarray, support: np.ndarray, floor: float, start: i
     (a flight phase, feet moving, is not). The shift spans the run widened to the frames where the
     foot was at the floor's height, is 0 at those ends, equals the excess height on the support
     frames between, is interpolated across the others and smoothed over ``SMOOTH_FRAMES``.
+
+    A run with feet moving all along but longer than ``max_flight`` frames (None: no limit) is no
+    jump: it is lowered as a whole by its smallest excess, so that its lowest moment meets the floor
+    and its own ups and downs are kept.
     """
     excess = np.asarray(heights, dtype=np.float64) - floor
     support = np.asarray(support, dtype=bool)
@@ -95,14 +103,21 @@ def floor_shift(heights: np.ndarray, support: np.ndarray, floor: float, start: i
         level = np.flatnonzero(sign * excess <= 0)  # frames with the foot at (or through) the floor's height
         edges = np.flatnonzero(np.diff(np.concatenate([[0], off.astype(np.int8), [0]])))
         for a, b in zip(edges[::2], edges[1::2], strict=True):
-            if int(support[a:b].sum()) < min_support:
+            flight = int(support[a:b].sum()) < min_support
+            if flight and (max_flight is None or b - a <= max_flight):
                 continue
             before, after = level[level < a], level[level >= b]
             begin = max(int(before[-1]) if before.size else start, start)
             end = int(after[0]) if after.size else n - 1
-            inner = np.flatnonzero(support[begin + 1:end]) + begin + 1
+            if flight:  # too long for a jump: the whole run down by its smallest excess
+                inner = np.arange(a, b)
+                lowest = float(np.min(sign * excess[a:b]))
+            else:
+                inner = np.flatnonzero(support[begin + 1:end]) + begin + 1
             anchors = np.concatenate([[begin], inner, [end] if after.size else []]).astype(int)
             values = np.maximum(sign * excess[anchors], 0.0) * sign
+            if flight:
+                values = np.full(len(anchors), lowest * sign)
             values[0] = 0.0
             if after.size:
                 values[-1] = 0.0
@@ -152,7 +167,8 @@ def ground_window(vq_vae, skeleton: str | SkeletonDef, fps: float, tokens: torch
         before = floor_heights[i]
         seen = np.concatenate([before, heights[start:][support[start:]]])
         floor = min(float(np.median(seen)), MAX_FLOOR_M) if seen.size >= MIN_SUPPORT_FRAMES else None
-        shift = np.zeros(len(heights)) if floor is None else floor_shift(heights, support, floor, start)
+        shift = np.zeros(len(heights)) if floor is None else floor_shift(heights, support, floor, start,
+                                                                         max_flight=round(MAX_FLIGHT_S * fps))
         moved = np.abs(shift).reshape(-1, fpt).max(axis=1) > MIN_SHIFT_M  # tokens whose frames move
         if not moved.any():
             report.append(Grounding(floor, 0.0, None, 0))

@@ -57,6 +57,23 @@ def test_a_still_foot_in_the_air_is_shifted_down_and_a_flight_is_not():
     assert not floor_shift(heights, support, floor=0.03, start=n).any()
 
 
+def test_a_flight_longer_than_any_jump_is_lowered_as_a_whole():
+    n = 80
+    heights = np.full(n, 0.03)
+    bounce = 0.35 + 0.2 * np.sin(np.linspace(0, 4 * np.pi, 40))  # 2 s of feet moving, never below 0.15 m
+    heights[20:60] = bounce
+    moving = np.zeros(n, dtype=bool)
+    assert not floor_shift(heights, moving, floor=0.03).any()  # no limit: a flight, left alone
+    shift = floor_shift(heights, moving, floor=0.03, max_flight=20)
+    lowered = heights - shift
+    assert abs(lowered[25:55].min() - 0.03) < 0.02  # its lowest moment meets the floor ...
+    np.testing.assert_allclose(np.diff(lowered[25:55]), np.diff(heights[25:55]), atol=1e-9)  # ... its shape kept
+    assert np.abs(shift[:15]).max() < 1e-9 and np.abs(shift[65:]).max() < 1e-9
+    short = np.full(n, 0.03)
+    short[30:45] = 0.5  # 0.75 s in the air: a jump
+    assert not floor_shift(short, moving, floor=0.03, max_flight=20).any()
+
+
 def test_shift_height_moves_every_joint_and_nothing_else():
     rng = np.random.default_rng(0)
     features = rng.normal(size=(40, 263)).astype(np.float32) * 0.1
