@@ -590,15 +590,11 @@ def render_dataset(
 
 
 def _parser() -> argparse.ArgumentParser:
+    # the options are `mdd render`'s, which runs this module (the project's Python: all of mdd_core)
+    from mdd_core.captioner.render_cmd import add_arguments
+
     p = argparse.ArgumentParser(prog="python -m blender_addon.render", description=__doc__.split("\n\n")[0])
-    p.add_argument("source", help="a dataset folder in HumanML3D layout, or one (T, 22, 3) joints .npy file")
-    p.add_argument("--out", required=True, help="frames folder (a dataset: one subfolder per clip)")
-    p.add_argument("--frames", type=int, default=8, help="PNGs per clip, sampled evenly (default 8)")
-    p.add_argument("--size", type=int, default=224, help="square frame size in pixels (default 224)")
-    p.add_argument("--split", default="all", help="train, val, test or all (default)")
-    p.add_argument("--limit", type=int, default=None, help="render only the first N clips")
-    p.add_argument("--clips", default=None, help="a file of clip ids, one a line: render only those")
-    p.add_argument("--no-progress", action="store_true")
+    add_arguments(p)
     return p
 
 
