@@ -42,17 +42,26 @@ from typing import Any
 import numpy as np
 import torch
 
+from mdd_core.edit_plan import (  # noqa: F401  (re-exported: the plans are part of this module's interface)
+    CONTEXT_TOKENS,
+    MIN_GENERATED_FRAMES,
+    EditPlan,
+    EditRequest,
+    frames_of_seconds,
+    parse_range,
+    plan_edit,
+    plan_extend,
+    plan_inbetween,
+)
 from mdd_core.errors import MotionFormatError
 from mdd_core.evaluation.physics import SeamStatistics, seam_statistics
 from mdd_core.representation import joints_to_features, uniform_skeleton
-from mdd_core.request import DEFAULT_OVERLAP_TOKENS, ModelLimits, Segment
+from mdd_core.request import Segment
 from mdd_core.skeleton import get_skeleton
 
-CONTEXT_TOKENS = DEFAULT_OVERLAP_TOKENS  # 4 tokens = 0.8 s of kept motion fixed beside the generated part
 ANCHOR_FRAMES = 8  # kept frames the placement's rotation is fitted on (0.4 s)
 BLEND_FRAMES = 8  # the offset fades over this many generated frames at each border (0.4 s; measured, README)
 MATCH_VELOCITY = True  # the blend also carries the border's velocity difference (measured, README)
-MIN_GENERATED_FRAMES = 8  # the shortest range, transition or extension (2 tokens, 0.4 s)
 
 
 # ---------------------------------------------------------------------------
@@ -80,160 +89,6 @@ def read_motion(path: str | Path, num_joints: int = 22) -> np.ndarray:
     from mdd_core.mocap import import_file
 
     return np.ascontiguousarray(import_file(path).joints, dtype=np.float32)
-
-
-def parse_range(text: str, fps: float) -> tuple[int, int]:
-    """``START:END`` in seconds (``2:5.5``) or frames (``40f:110f``) -> frames (start, end), end exclusive.
-    An empty END is the clip's end (returned as -1). ValueError naming ``range``."""
-    parts = text.split(":")
-    if len(parts) != 2 or not parts[0].strip():
-        raise ValueError(f"range {text!r}: expected START:END in seconds (2:5.5) or frames (40f:110f)")
-
-    def frame(item: str) -> int:
-        item = item.strip().lower()
-        try:
-            if item.endswith("f"):
-                return int(item[:-1])
-            value = float(item)
-        except ValueError:
-            raise ValueError(f"range {text!r}: {item!r} is not a number of seconds or frames (40f)") from None
-        if not math.isfinite(value):
-            raise ValueError(f"range {text!r}: {item!r} is not a finite time")
-        return int(round(value * fps))
-
-    start = frame(parts[0])
-    end = -1 if not parts[1].strip() else frame(parts[1])
-    if start < 0:
-        raise ValueError(f"range {text!r}: starts before the clip (negative time)")
-    if end != -1 and end <= start:
-        raise ValueError(f"range {text!r}: END must come after START")
-    return start, end
-
-
-def frames_of_seconds(seconds: float, limits: ModelLimits, name: str = "seconds") -> int:
-    """Seconds -> a whole number of tokens of frames (nearest), at least ``MIN_GENERATED_FRAMES``."""
-    if not (isinstance(seconds, int | float) and math.isfinite(seconds)) or seconds <= 0:
-        raise ValueError(f"{name} must be a positive number of seconds, got {seconds!r}")
-    fpt = limits.frames_per_token
-    frames = int(round(seconds * limits.fps / fpt)) * fpt
-    if frames < MIN_GENERATED_FRAMES:
-        raise ValueError(f"{name} {seconds:g}: too short; generate at least {MIN_GENERATED_FRAMES / limits.fps:g} s")
-    return frames
-
-
-# ---------------------------------------------------------------------------
-# Plans: which frames form the window, which tokens are fixed (no model needed)
-# ---------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class EditPlan:
-    """One window of the pipeline over the pieces of kept motion.
-
-    ``kind`` "edit": the window covers clip frames ``start .. start + frames`` and tokens
-    ``new_start .. new_end`` (window tokens) are sampled; the clip's frames ``begin .. end`` are replaced.
-    "inbetween" / "extend": the window is ``before`` kept frames (A's tail, the clip's end), then
-    ``new_end - new_start`` new tokens, then ``after`` kept frames (B's head; 0 for extend).
-    """
-
-    kind: str
-    frames: int  # window frames (a whole number of tokens)
-    new_start: int  # first sampled token of the window
-    new_end: int  # end of the sampled tokens (exclusive)
-    start: int = 0  # edit: the window's first clip frame
-    begin: int = 0  # edit: first replaced clip frame
-    end: int = 0  # edit: end of the replaced clip frames (exclusive)
-    before: int = 0  # inbetween/extend: kept frames fixed before the new part
-    after: int = 0  # inbetween: kept frames of B fixed after it
-    frames_per_token: int = 4
-
-    @property
-    def tokens(self) -> int:
-        return self.frames // self.frames_per_token
-
-    @property
-    def fixed_mask(self) -> np.ndarray:
-        """(tokens,) bool: True where the token is kept."""
-        mask = np.ones(self.tokens, dtype=bool)
-        mask[self.new_start:self.new_end] = False
-        return mask
-
-    @property
-    def new_frames(self) -> int:
-        return (self.new_end - self.new_start) * self.frames_per_token
-
-
-def _check_clip(frames: int, limits: ModelLimits, name: str) -> None:
-    if frames < limits.min_frames:
-        raise ValueError(f"{name}: {frames} frames ({frames / limits.fps:g} s) is shorter than the model's minimum "
-                         f"{limits.min_frames} frames ({limits.min_frames / limits.fps:g} s)")
-
-
-def plan_edit(clip_frames: int, begin: int, end: int, limits: ModelLimits, context: int = CONTEXT_TOKENS,
-              name: str = "input") -> EditPlan:
-    """The window of an edit of frames ``begin .. end`` (end -1: the clip's end) of a clip; ValueError naming
-    ``range`` (or ``name`` for the clip) when the range lies outside the clip, is too short, covers it all, or does
-    not fit in one window with ``context`` tokens of kept motion on each side that has any."""
-    _check_clip(clip_frames, limits, name)
-    fps, fpt = limits.fps, limits.frames_per_token
-    end = clip_frames if end == -1 else end
-    where = f"range {begin / fps:g}:{end / fps:g} s"
-    if begin < 0 or begin >= clip_frames or end > clip_frames:
-        raise ValueError(f"{where}: outside the clip ({clip_frames} frames, {clip_frames / fps:g} s)")
-    if end - begin < MIN_GENERATED_FRAMES:
-        raise ValueError(f"{where}: too short; edit at least {MIN_GENERATED_FRAMES / fps:g} s")
-    if begin == 0 and end == clip_frames:
-        raise ValueError(f"{where}: covers the whole clip; nothing is kept (use mdd generate)")
-    window = min(clip_frames // fpt * fpt, limits.window_frames)
-    lo = max(0, begin - context * fpt)  # the window must start at or before lo ...
-    hi = min(clip_frames, end + context * fpt)  # ... and end at or after hi
-    if hi - lo > window:
-        longest = window - (context * fpt if begin > 0 else 0) - (context * fpt if end < clip_frames else 0)
-        raise ValueError(f"{where}: {(end - begin) / fps:g} s does not fit in one window ({window / fps:g} s) with "
-                         f"{context * fpt / fps:g} s of context on each side; edit at most {longest / fps:g} s at once")
-    first, last = max(0, hi - window), min(lo, clip_frames - window)  # the window starts in first..last
-    start = min(max(begin - (window - (end - begin)) // 2, first), last)  # the range in the middle
-    if first <= start + (begin - start) % fpt <= last:
-        start += (begin - start) % fpt  # the range then starts on a token boundary
-    return EditPlan("edit", window, (begin - start) // fpt, -(-(end - start) // fpt), start=start, begin=begin,
-                    end=end, frames_per_token=fpt)
-
-
-def _context_frames(available: int, fpt: int, context: int) -> int:
-    return min(context * fpt, available // fpt * fpt)
-
-
-def plan_inbetween(frames_a: int, frames_b: int, new_frames: int, limits: ModelLimits,
-                   context: int = CONTEXT_TOKENS) -> EditPlan:
-    """The window of a transition of ``new_frames`` between the end of A and the start of B."""
-    _check_clip(frames_a, limits, "A")
-    _check_clip(frames_b, limits, "B")
-    fpt = limits.frames_per_token
-    before, after = _context_frames(frames_a, fpt, context), _context_frames(frames_b, fpt, context)
-    while before + new_frames + after < limits.min_frames:  # a short transition: more context fills the window
-        before, after = before + fpt, after + fpt
-    if before + new_frames + after > limits.window_frames:
-        longest = limits.window_frames - before - after
-        raise ValueError(f"seconds {new_frames / limits.fps:g}: longer than one window ({limits.window_frames} "
-                         f"frames) minus {(before + after) / limits.fps:g} s of context; at most "
-                         f"{longest / limits.fps:g} s")
-    n = before + new_frames + after
-    return EditPlan("inbetween", n, before // fpt, (before + new_frames) // fpt, before=before, after=after,
-                    frames_per_token=fpt)
-
-
-def plan_extend(clip_frames: int, new_frames: int, limits: ModelLimits, context: int = CONTEXT_TOKENS) -> EditPlan:
-    """The window of an extension by ``new_frames``: the clip's last tokens, then the new ones."""
-    _check_clip(clip_frames, limits, "input")
-    fpt = limits.frames_per_token
-    before = _context_frames(clip_frames, fpt, context)
-    before = max(before, limits.min_frames - new_frames)  # the window is at least the model's minimum
-    if before + new_frames > limits.window_frames:
-        longest = limits.window_frames - before
-        raise ValueError(f"seconds {new_frames / limits.fps:g}: longer than one window ({limits.window_frames} "
-                         f"frames) minus {before / limits.fps:g} s of context; at most {longest / limits.fps:g} s")
-    return EditPlan("extend", before + new_frames, before // fpt, (before + new_frames) // fpt, before=before,
-                    frames_per_token=fpt)
 
 
 # ---------------------------------------------------------------------------
@@ -555,3 +410,20 @@ def extend_motion(pipe: Any, joints: np.ndarray, new_frames: int, prompt: str, *
     return EditResult("extend", prompt, result, out.tokens, plan, (t, t + new_frames), [(0, t, "input", 0)], moved,
                       _seams(result, [t], pipe.fps), blend_frames, out.seed, pipe.fps)
 
+
+
+def run_edit(pipe: Any, request: EditRequest, callback: Any = None) -> EditResult:
+    """An ``EditRequest`` (the add-on's, in process or through the worker's ``edit`` command): checked against
+    ``pipe.limits``, then ``edit_motion`` or ``extend_motion``. ``callback(step, total)``: returning False
+    cancels (``GenerationCancelled``)."""
+    request.check(pipe.limits)
+    sampling: Sampling = {"samples": request.samples, "seed": request.seed, "guidance": request.guidance,
+                          "callback": callback}  # fmt: skip
+    if request.scale is not None:
+        sampling["scale"] = request.scale
+    if request.steps is not None:
+        sampling["steps"] = request.steps
+    prompt = request.prompt.strip()
+    if request.kind == "edit":
+        return edit_motion(pipe, request.joints, request.begin, request.end, prompt, **sampling)
+    return extend_motion(pipe, request.joints, request.new_frames, prompt, **sampling)

@@ -7,6 +7,9 @@ Requests, one JSON object per line on stdin::
     {"id": "a1", "cmd": "generate", "model": "/path/to/pipeline" | null, "device": "cpu" | "cuda",
      "request": {"segments": [["a person walks", 120]], "samples": 3, "scale": 2.5 | null,
                  "steps": 100 | null, "seed": 0 | null, "overlap": 4 | null, "guidance": null}}
+    {"id": "e1", "cmd": "edit", "model": ..., "device": ..., "joints": "/tmp/mdd-worker-<pid>-in-.../clip.npy",
+     "request": {"kind": "edit", "prompt": "a person jumps", "begin": 40, "end": 100, "new_frames": 0,
+                 "samples": 1, "scale": null, "steps": null, "seed": 0, "guidance": null, "source": "walk [0]"}}
     {"cmd": "cancel"}            every request received so far (or {"cmd": "cancel", "id": "a1"}: that one)
     {"cmd": "ping", "id": ...}   answered at once with {"event": "pong"} (the client's liveness check)
     {"cmd": "shutdown"}          cancel what is pending, remove the results folder, exit 0 (end of stdin does the same)
@@ -16,9 +19,16 @@ Requests, one JSON object per line on stdin::
 minimum and a whole number of tokens); ``null`` scale/steps/overlap/guidance use the model's defaults;
 a ``null`` seed draws one (returned). ``model: null`` is the embedded default model.
 
+``edit`` regenerates frames ``begin .. end`` (end exclusive, -1 the clip's end) of a clip (kind "edit"), or
+adds ``new_frames`` after it (kind "extend"), from the prompt: ``mdd_core.editing.run_edit`` on a
+``mdd_core.edit_plan.EditRequest``. ``joints`` is the path of a ``.npy`` file (T, 22, 3) float32 the client
+wrote and owns (read without unpickling, never changed): a clip may be a long timeline, more than a JSON
+line holds, and the file keeps the floats exact. The client puts it in a folder named after the worker's pid
+(``mdd-worker-<pid>-in-*``), so that it goes with the worker's stale results folders (below).
+
 Replies, one JSON object per line on stdout (``id`` echoes the request's)::
 
-    {"event": "ready", "protocol": 3, "pid": ..., "mdd_version": ..., "torch": ..., "cuda": false}
+    {"event": "ready", "protocol": 4, "pid": ..., "mdd_version": ..., "torch": ..., "cuda": false}
     {"event": "progress", "id": "a1", "step": 3, "total": 100}
     {"event": "result", "id": "a1", "path": ".../result-0001.npz", "seed": 0, "samples": 3, "frames": 120,
      "segments": 1, "windows": 1}
@@ -28,7 +38,10 @@ Replies, one JSON object per line on stdout (``id`` echoes the request's)::
 A result is a ``.npz`` in this worker's temporary folder holding ``joints`` (S, T, 22, 3), ``features``
 (S, T, D), ``lengths`` (S,), ``fps`` (a scalar), ``segment_starts`` and ``segment_ends`` (frames, end
 exclusive), ``prompts`` (one per segment) and ``seam_frames`` (the first new frame of every window after
-the first). Progress counts the steps of all windows. The reader of a result deletes it; the folder and
+the first). An edit's result has the same arrays but ``features``, and also ``generated`` (the first and
+the end frame the model made; every other frame is the clip's own, see ``mdd_core.editing``); its
+``seam_frames`` are those borders, and its reply adds ``kind`` and ``generated``. Progress counts the
+steps of all windows. The reader of a result deletes it; the folder and
 anything left in it go when the worker exits, is terminated (SIGTERM, SIGHUP) or, after a SIGKILL, when the
 next worker starts (it removes folders of workers that are no longer running).
 
@@ -62,8 +75,10 @@ from mdd_core.errors import GenerationCancelled
 
 __all__ = ["PROTOCOL_VERSION", "Worker", "main"]
 
-PROTOCOL_VERSION = 3  # 3: one generate command carrying a GenerationRequest (prompts and timelines alike)
+PROTOCOL_VERSION = 4  # 3: one generate command carrying a GenerationRequest; 4: the edit command
 GENERATE_FIELDS = {"id", "cmd", "model", "device", "request"}
+EDIT_FIELDS = GENERATE_FIELDS | {"joints"}
+QUEUED = ("generate", "edit")  # commands run in order, one at a time
 MAX_LINE_BYTES = 1 << 20  # a request is a few hundred bytes; a 600 s timeline of long prompts stays far below
 MAX_MESSAGE_CHARS = 300
 RESULTS_PREFIX = "mdd-worker-"
@@ -127,7 +142,7 @@ class _Inbox:
         if not isinstance(msg.get("id"), str | int | type(None)):
             self._emit({"event": "error", "id": None, "message": "id must be a string, a number or null"})
             return
-        if cmd == "generate":
+        if cmd in QUEUED:
             with self._lock:
                 self._received += 1
                 number = self._received
@@ -144,7 +159,7 @@ class _Inbox:
             self._cancel_all()
             self.queue.put(_SHUTDOWN)
         else:
-            expected = "'generate', 'cancel', 'ping' or 'shutdown'"
+            expected = "'generate', 'edit', 'cancel', 'ping' or 'shutdown'"
             self._emit({"event": "error", "id": msg.get("id"),
                         "message": f"cmd {cmd!r}: expected {expected}"[:MAX_MESSAGE_CHARS]})
 
@@ -180,7 +195,8 @@ class Worker:
             number, msg = item
             request_id = msg.get("id")
             try:
-                self._generate(msg, lambda n=number, i=request_id: inbox.cancelled(n, i))
+                run = self._edit if msg.get("cmd") == "edit" else self._generate
+                run(msg, lambda n=number, i=request_id: inbox.cancelled(n, i))
             except GenerationCancelled:
                 self.emit({"event": "cancelled", "id": request_id})
             except Exception as err:  # one line to the client, the traceback to stderr
@@ -225,6 +241,43 @@ class Worker:
                           seam_frames=np.array(out.seam_frames, np.int64))  # fmt: skip
         self.emit({"event": "result", "id": request_id, "path": str(path), "seed": out.seed, "samples": n,
                    "frames": out.total_frames, "segments": len(out.segments), "windows": len(out.windows)})  # fmt: skip
+
+    def _edit(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
+        from mdd_core.edit_plan import EditRequest
+        from mdd_core.editing import read_motion, run_edit
+        from mdd_core.pipeline import cached_pipeline
+
+        unknown = sorted(set(msg) - EDIT_FIELDS)
+        if unknown:
+            raise ValueError(f"edit: unknown fields {unknown}; expected {sorted(EDIT_FIELDS)}")
+        path = msg.get("joints")
+        if not isinstance(path, str) or not path.lower().endswith(".npy"):
+            raise ValueError("edit: 'joints' (the path of a .npy file of joints (T, 22, 3)) is required")
+        request = EditRequest.from_json(msg.get("request"), read_motion(path))
+        if is_cancelled():
+            raise GenerationCancelled(f"request {msg.get('id')!r} cancelled")
+        pipe = cached_pipeline(msg.get("model"), msg.get("device") or "cpu")
+        if is_cancelled():
+            raise GenerationCancelled(f"request {msg.get('id')!r} cancelled")
+        request_id = msg.get("id")
+
+        def progress(step: int, total: int) -> bool:
+            if is_cancelled():
+                return False
+            self.emit({"event": "progress", "id": request_id, "step": step, "total": total})
+            return True
+
+        out = run_edit(pipe, request, callback=progress)
+        n, frames = len(out), out.total_frames
+        segment = out.segments[0]
+        path = self._save(joints=out.joints, lengths=np.full(n, frames, np.int64), fps=np.float32(out.fps),
+                          segment_starts=np.array([0], np.int64), segment_ends=np.array([frames], np.int64),
+                          prompts=np.array([segment.prompt], dtype=np.str_),
+                          seam_frames=np.array(out.seam_frames, np.int64),
+                          generated=np.array(out.generated, np.int64))  # fmt: skip
+        self.emit({"event": "result", "id": request_id, "path": str(path), "seed": out.seed, "samples": n,
+                   "frames": frames, "segments": 1, "windows": 1, "kind": out.kind,
+                   "generated": [int(f) for f in out.generated]})  # fmt: skip
 
     def _save(self, **arrays: np.ndarray) -> Path:
         """The arrays as ``result-NNNN.npz`` in the results folder (written to a temporary name, then renamed)."""

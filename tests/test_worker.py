@@ -110,7 +110,7 @@ def test_errors_are_one_line_and_the_worker_keeps_serving(worker, tiny_model):
     worker.p.stdin.write(b"not json\n")
     worker.send({"cmd": "fly"})
     assert worker.read()["message"].startswith("request is not a JSON line")
-    expected = "cmd 'fly': expected 'generate', 'cancel', 'ping' or 'shutdown'"
+    expected = "cmd 'fly': expected 'generate', 'edit', 'cancel', 'ping' or 'shutdown'"
     assert worker.read() == {"event": "error", "id": None, "message": expected}
     worker.send(_generate("ok", tiny_model, samples=1, seed=None))
     last = worker.until_done("ok")[-1]
@@ -206,10 +206,94 @@ def test_timeline_errors_name_the_segment_and_cancel_stops_it(worker, tiny_model
     assert worker.until_done("c1")[-1] == {"event": "cancelled", "id": "c1"}
 
 
+def _clip(tiny_model: Path, tmp_path: Path) -> tuple[np.ndarray, Path]:
+    """An 80-frame clip of the tiny model, saved as the add-on writes it (float32 .npy)."""
+    pipe = MDDPipeline.from_pretrained(tiny_model)
+    pipe.set_progress_bar_config(disable=True)
+    joints = pipe(PROMPT, 80, samples=1, steps=2, seed=0).joints[0].astype(np.float32)
+    np.save(tmp_path / "clip.npy", joints)
+    return joints, tmp_path / "clip.npy"
+
+
+def _edit(request_id: str, model: Path, joints: Path, **request) -> dict:
+    body = {"kind": "edit", "prompt": "a person jumps", "begin": 20, "end": 48, "samples": 2, "steps": 3,
+            "seed": 6, "scale": 1.5, **request}  # fmt: skip
+    return {"id": request_id, "cmd": "edit", "model": str(model), "device": "cpu", "joints": str(joints),
+            "request": body}  # fmt: skip
+
+
+def test_edit_round_trip_equals_run_edit_in_process(worker, tiny_model, tmp_path):
+    from mdd_core.edit_plan import EditRequest
+    from mdd_core.editing import edit_motion, run_edit
+
+    joints, path = _clip(tiny_model, tmp_path)
+    pipe = MDDPipeline.from_pretrained(tiny_model)
+    pipe.set_progress_bar_config(disable=True)
+    for request_id, extra in (("e1", {}), ("x1", {"kind": "extend", "new_frames": 40, "begin": 0, "end": -1})):
+        worker.send(_edit(request_id, tiny_model, path, **extra))
+        events = worker.until_done(request_id)
+        assert [(e["step"], e["total"]) for e in events if e["event"] == "progress"] == [(1, 3), (2, 3), (3, 3)]
+        result = events[-1]
+        assert result["event"] == "result" and result["seed"] == 6 and result["samples"] == 2
+        with np.load(result["path"], allow_pickle=False) as data:
+            got = {k: data[k] for k in data.files}
+        Path(result["path"]).unlink()
+        body = _edit(request_id, tiny_model, path, **extra)["request"]
+        ref = run_edit(pipe, EditRequest.from_json(body, joints))
+        np.testing.assert_array_equal(got["joints"], ref.joints)
+        assert got["generated"].tolist() == list(ref.generated) == result["generated"]
+        assert result["frames"] == got["segment_ends"].tolist()[0] == ref.total_frames
+        assert np.array_equal(got["joints"][:, :20], np.broadcast_to(joints[:20], (2, 20, 22, 3)))
+    assert result["kind"] == "extend" and result["frames"] == 120 and result["generated"] == [80, 120]
+    direct = edit_motion(pipe, joints, 20, 48, "a person jumps", samples=2, steps=3, seed=6, scale=1.5)
+    worker.send(_edit("e2", tiny_model, path))
+    result = worker.until_done("e2")[-1]
+    with np.load(result["path"], allow_pickle=False) as data:
+        np.testing.assert_array_equal(data["joints"], direct.joints)  # run_edit is edit_motion
+    Path(result["path"]).unlink()
+    assert path.is_file()  # the client's file: read, never removed by the worker
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    ({"begin": 20, "end": 120}, "range 1:6 s: outside the clip (80 frames, 4 s)"),
+    ({"begin": 20, "end": 24}, "range 1:1.2 s: too short; edit at least 0.4 s"),
+    ({"begin": 0, "end": -1}, "covers the whole clip"),
+    ({"kind": "extend", "new_frames": 2}, "seconds 0.1: too short"),
+    ({"kind": "trim"}, "kind must be one of ('edit', 'extend')"),
+    ({"prompt": " "}, "prompt: the prompt is empty"),
+    ({"range": [1, 2]}, "unknown edit request fields ['range']"),
+    ({"steps": 1000}, "steps must be"),
+])  # fmt: skip
+def test_bad_edits_are_one_error_line(worker, tiny_model, tmp_path, extra, message):
+    _, path = _clip(tiny_model, tmp_path)
+    worker.send(_edit("bad", tiny_model, path, **extra))
+    [ev] = worker.until_done("bad")
+    assert ev["event"] == "error" and message in ev["message"] and "\n" not in ev["message"], ev
+
+
+def test_edit_input_files_are_checked(worker, tiny_model, tmp_path):
+    np.save(tmp_path / "flat.npy", np.zeros((50, 3), np.float32))
+    np.save(tmp_path / "objects.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    for name, joints, message in [("missing", tmp_path / "missing.npy", "missing.npy: file not found"),
+                                  ("flat", tmp_path / "flat.npy", "expected joints of shape (T, 22, 3)"),
+                                  ("pickle", tmp_path / "objects.npy", "not a readable .npy array"),
+                                  ("bvh", tmp_path / "take.bvh", "'joints' (the path of a .npy file")]:
+        worker.send(_edit(name, tiny_model, joints))
+        [ev] = worker.until_done(name)
+        assert ev["event"] == "error" and message in ev["message"], ev
+    msg = _edit("nojoints", tiny_model, tmp_path / "x.npy")
+    del msg["joints"]
+    worker.send(msg)
+    assert "'joints' (the path of a .npy file" in worker.until_done("nojoints")[-1]["message"]
+    _, path = _clip(tiny_model, tmp_path)
+    worker.send(_edit("c1", tiny_model, path, steps=10), {"cmd": "cancel", "id": "c1"})
+    assert worker.until_done("c1")[-1] == {"event": "cancelled", "id": "c1"}
+
+
 def test_generate_round_trip_matches_the_pipeline_then_shutdown(worker, tiny_model):
     """Last of the shared worker's tests: it ends it."""
     proc = worker
-    assert proc.ready["event"] == "ready" and proc.ready["protocol"] == 3 and proc.ready["pid"] == proc.p.pid
+    assert proc.ready["event"] == "ready" and proc.ready["protocol"] == 4 and proc.ready["pid"] == proc.p.pid
     proc.send(_generate("r1", tiny_model))
     events = proc.until_done("r1")
     progress = [(e["step"], e["total"]) for e in events if e["event"] == "progress" and e["id"] == "r1"]
