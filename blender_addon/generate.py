@@ -10,6 +10,10 @@ add-on's preferences. ``start_job`` sends the same request to a worker without w
 operator: inside Blender's UI generation always runs in a worker, so the UI never blocks.
 ``generate_into_scene`` does everything after that and undoes its own changes if any step fails; a
 request of several segments also gets a scene marker named after each segment's prompt where it begins.
+
+An edit of a sample (``mdd_core.edit_plan.EditRequest``: regenerate a range, or extend it) takes the same
+path: ``generate_fn`` runs ``mdd_core.editing.run_edit`` in process (imported lazily: it needs torch) or
+the worker's ``edit`` command, and ``generate_into_scene`` keys the result as a new batch of samples.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from mdd_core.edit_plan import EditRequest
 from mdd_core.errors import GenerationCancelled
 from mdd_core.request import GenerationRequest
 
@@ -31,11 +36,13 @@ from .keying import KeyedMotion, key_motion, replace_samples
 from .rig import build_rig, remove_rig
 from .worker_client import GenerationJob, shared_worker
 
-__all__ = ["GenerationRequest", "ModelUnavailableError", "GenerationCancelled", "find_generate_fn", "start_job",
+__all__ = ["GenerationRequest", "EditRequest", "Request", "ModelUnavailableError", "GenerationCancelled",
+           "find_generate_fn", "start_job",
            "resolve_worker_python", "in_process_available", "device_name", "generate_into_scene",
            "GenerateFn"]  # fmt: skip
 
-GenerateFn = Callable[[GenerationRequest, Callable[..., object] | None], np.ndarray]
+Request = GenerationRequest | EditRequest  # a generation, or an edit of a sample's joints
+GenerateFn = Callable[[Request, Callable[..., object] | None], np.ndarray]
 DEVICES = {"CPU": "cpu", "GPU": "cuda", "cpu": "cpu", "cuda": "cuda"}  # preferences' (and torch's) names
 
 
@@ -113,7 +120,7 @@ def resolve_worker_python(configured: str = "") -> tuple[str, dict[str, str]]:
     return sys.executable, {"PYTHONPATH": extra}
 
 
-def start_job(request: GenerationRequest, model_dir: str, device: str, python: str = "") -> GenerationJob:
+def start_job(request: Request, model_dir: str, device: str, python: str = "") -> GenerationJob:
     """Send ``request`` to a (shared, long-lived) worker and return the job without waiting."""
     request.check()
     exe, env = resolve_worker_python(python)
@@ -121,7 +128,8 @@ def start_job(request: GenerationRequest, model_dir: str, device: str, python: s
 
 
 def _in_process_fn(model_dir: str, device: str) -> GenerateFn:
-    """``run_request`` on the process-wide cached pipeline; the model folder and device are checked now."""
+    """``run_request`` (or ``run_edit`` for an ``EditRequest``) on the process-wide cached pipeline; the model
+    folder and device are checked now."""
     from mdd_core.errors import CheckpointError
     from mdd_core.pipeline import INDEX_NAME, cached_pipeline, torch_device
     from mdd_core.resources import DEFAULT_MODEL_DIR
@@ -137,11 +145,15 @@ def _in_process_fn(model_dir: str, device: str) -> GenerateFn:
     except ValueError as err:
         raise ModelUnavailableError(str(err)) from None
 
-    def generate(request: GenerationRequest, callback: Callable[..., object] | None = None) -> np.ndarray:
+    def generate(request: Request, callback: Callable[..., object] | None = None) -> np.ndarray:
         try:
             pipe = cached_pipeline(model_dir or None, dev)
         except CheckpointError as err:
             raise ModelUnavailableError(str(err)) from None
+        if isinstance(request, EditRequest):
+            from mdd_core.editing import run_edit
+
+            return run_edit(pipe, request, callback).joints
         return run_request(pipe, request, callback).joints
 
     return generate
@@ -156,10 +168,11 @@ def find_generate_fn(model_dir: str, device: str, *, worker_python: str = "",
     if in_process:
         return _in_process_fn(model_dir, device)
 
-    def generate(request: GenerationRequest, callback: Callable[..., object] | None = None) -> np.ndarray:
+    def generate(request: Request, callback: Callable[..., object] | None = None) -> np.ndarray:
         job = start_job(request, model_dir, device, worker_python)
         joints = job.wait(callback)
-        if job.segment_starts != request.starts:  # the worker laid the segments out otherwise: do not guess
+        # the worker laid the segments out otherwise: do not guess
+        if isinstance(request, GenerationRequest) and job.segment_starts != request.starts:
             raise ValueError(f"segments: the worker's start at frames {job.segment_starts}, expected {request.starts}")
         return joints
 
@@ -180,7 +193,7 @@ def _add_markers(scene: bpy.types.Scene, markers: list[tuple[str, int]], frame_s
 
 def generate_into_scene(
     scene: bpy.types.Scene,
-    request: GenerationRequest,
+    request: Request,
     generate_fn: GenerateFn,
     *,
     target: bpy.types.Object | None = None,
@@ -199,6 +212,8 @@ def generate_into_scene(
 
     ``replace``: once the new samples are keyed, the samples this add-on keyed on ``target`` before
     are removed (``keying.replace_samples``); until then, and on any failure, they stay as they were.
+
+    An ``EditRequest``'s samples are keyed the same way, its ``describe()`` in their ``mdd_edit_*`` properties.
     """
     request.check()
     joints = generate_fn(request, callback)
@@ -213,6 +228,8 @@ def generate_into_scene(
         if target is None:
             created = target = build_rig(scene, pm.fit_rest_joints(joints), name="SMPL22")
         meta = {"seed": request.seed, "scale": request.scale, "steps": request.steps}
+        if isinstance(request, EditRequest):
+            meta.update(request.describe())
         if request.markers:
             meta.update(segment_prompts=request.prompts, segment_starts=request.starts,
                         segment_frames=[n for _, n in request.segments])  # fmt: skip

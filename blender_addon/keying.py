@@ -18,6 +18,12 @@ track, as Blender does when an action is replaced.
 
 A failure at any point removes everything this module created and restores the
 object's animation data and the scene's frame range (``_Undo``).
+
+The joints a sample was keyed from are kept with its action, so that it can be edited later
+(``operators.MDD_OT_edit``), after a save and reload too: ``mdd_joints``, an ID property holding
+the (T, 22, 3) float32 joints flat (an ``IDPropertyArray`` of typecode 'f': exact, no pickle, no
+file beside the .blend; 52 KB and ~20 µs to write per 196-frame sample), and ``mdd_frame_start``,
+the scene frame of its first key (``source_joints``, ``motion_frame``).
 """
 
 from __future__ import annotations
@@ -36,13 +42,15 @@ from .rig import rest_pose_of
 
 __all__ = [
     "KeyedMotion", "SolvedMotion", "solve_motion", "write_motion", "key_motion", "activate_sample",
-    "sample_actions", "shown_samples", "previous_samples", "replace_samples", "LAYERED", "FPS",
+    "sample_actions", "shown_samples", "previous_samples", "replace_samples", "source_joints", "LAYERED", "FPS",
+    "JOINTS_PROP", "first_frame",
 ]  # fmt: skip
 
 LAYERED = bpy.app.version >= (4, 4, 0)  # layered actions (slots, layers, channelbags) since 4.4
 FPS = 20  # HumanML3D's frame rate
 _LINEAR, _GENERATED, _VECTOR = 1, 5, 2  # Keyframe.interpolation, .type, .handle_*_type enum values
 STASH_TRACK = "[Action Stash]"
+JOINTS_PROP, FRAME_START_PROP = "mdd_joints", "mdd_frame_start"  # a sample's source joints (module docstring)
 
 
 @dataclass
@@ -300,7 +308,8 @@ def key_motion(
     solved = solve_motion(obj, joints, in_place=in_place, location_tolerance=location_tolerance,
                           exact_joints=exact_joints)  # fmt: skip
     return write_motion(obj, solved, name=name, scene=scene, frame_start=frame_start, active=active,
-                        fit_scene=fit_scene, exact_handles=exact_handles, metadata=metadata, report=report)  # fmt: skip
+                        fit_scene=fit_scene, exact_handles=exact_handles, metadata=metadata, report=report,
+                        joints=joints)  # fmt: skip
 
 
 def write_motion(
@@ -315,6 +324,7 @@ def write_motion(
     exact_handles: bool = False,
     metadata: dict[str, object] | None = None,
     report: Callable[..., object] | None = None,
+    joints: np.ndarray | None = None,
 ) -> KeyedMotion:
     """Write solved samples onto ``obj``: an action per sample, named after ``name``, on its own NLA track.
 
@@ -327,9 +337,16 @@ def write_motion(
     half the write time) and keep the template curve's flat values until Blender
     recalculates them (editing the keys, ``FCurve.update()``). ``exact_handles=True``
     writes the VECTOR handles ``update()`` would compute.
+
+    ``joints`` ((S, T, 22, 3), what was solved, before ``in_place``) are stored with each sample's action
+    (``JOINTS_PROP``), so that it can be edited later.
     """
     pose, loc_bones = solved.pose, solved.location_bones
     n_samples, n_frames = solved.shape
+    if joints is not None:
+        joints = pm.check_joints(joints).astype(np.float32)
+        if joints.shape[:2] != (n_samples, n_frames):
+            raise ValueError(f"joints: expected {n_samples} samples of {n_frames} frames, got {joints.shape}")
     if not 0 <= active < n_samples:
         raise ValueError(f"active: sample {active} does not exist (there are {n_samples})")
     if not name.strip():
@@ -361,6 +378,9 @@ def write_motion(
             act["mdd_prompt"], act["mdd_sample"], act["mdd_batch"] = name, s, batch
             for key, value in (metadata or {}).items():
                 act[f"mdd_{key}"] = value
+            act[FRAME_START_PROP] = int(frame_start)
+            if joints is not None:
+                act[JOINTS_PROP] = joints[s].ravel()  # a float32 buffer: an IDPropertyArray of typecode 'f'
             act.use_fake_user = True
             _fill_action(writer, target, _channels(pose, s, loc_bones[s], solved.bone_names), exact_handles)
             slots.append(act.slots[0] if LAYERED else None)
@@ -470,3 +490,26 @@ def replace_samples(keyed: KeyedMotion) -> list[str]:
             for st in tr.strips:
                 st.name = act.name
     return names
+
+
+def source_joints(action: bpy.types.Action) -> np.ndarray:
+    """The joints (T, 22, 3) float32, metres, Y up, 20 fps, that sample ``action`` was keyed from (exactly).
+
+    ValueError when the action holds none (keyed by an earlier version of the add-on, or not by it)."""
+    name = getattr(action, "name", action)
+    data = action.get(JOINTS_PROP) if action is not None else None
+    if data is None:
+        raise ValueError(f"action {name!r}: holds no generated joints (not a sample of this add-on, or keyed by an "
+                         "earlier version); generate it again to edit it")
+    flat = np.array(data, dtype=np.float32)
+    per_frame = pm.NUM_JOINTS * 3
+    if flat.ndim != 1 or len(flat) == 0 or len(flat) % per_frame:
+        raise ValueError(f"action {name!r}: its {JOINTS_PROP!r} property is not (T, 22, 3) joints")
+    return flat.reshape(-1, pm.NUM_JOINTS, 3)
+
+
+def first_frame(action: bpy.types.Action) -> int:
+    """The scene frame of a sample's first key: motion frame ``i`` is keyed at scene frame ``first_frame + i``."""
+    if FRAME_START_PROP in action:
+        return int(action[FRAME_START_PROP])
+    return int(round(action.frame_range[0]))

@@ -14,19 +14,22 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import export, modal, posemath, render
 from .generate import (
+    EditRequest,
     GenerationCancelled,
     GenerationRequest,
     ModelUnavailableError,
+    Request,
     find_generate_fn,
     generate_into_scene,
     start_job,
 )
-from .keying import activate_sample
-from .properties import addon_name, bone_mapping, length_frames, timeline_segments
+from .keying import JOINTS_PROP, activate_sample, first_frame, source_joints
+from .properties import addon_name, bone_mapping, edit_range, extend_frames, length_frames, timeline_segments
 from .retarget import guess_mapping, motion_keyer
 from .rig import build_rig, is_smpl_rig, remove_rig
 
-__all__ = ["MDD_OT_generate", "MDD_OT_cancel_generate", "key_generated", "settings_request", "MDD_OT_create_rig",
+__all__ = ["MDD_OT_generate", "MDD_OT_cancel_generate", "key_generated", "settings_request", "MDD_OT_edit",
+           "edit_request", "shown_sample", "MDD_OT_create_rig",
            "MDD_OT_import_joints", "MDD_OT_export_motion", "MDD_OT_activate_sample", "MDD_OT_fill_bone_map",
            "MDD_OT_segment_add", "MDD_OT_segment_remove", "MDD_OT_segment_move", "MDD_OT_render_preview",
            "render_preview", "PREVIEW_IMAGE", "classes"]  # fmt: skip
@@ -51,12 +54,16 @@ def _keyer(context: bpy.types.Context):
     return motion_keyer(mapping=bone_mapping(s), foot_lock=s.foot_lock, exact_joints=s.exact_joints)
 
 
+def _sampling(s: bpy.types.PropertyGroup) -> dict[str, object]:
+    return {"samples": s.samples, "seed": s.seed, "scale": None if s.use_model_defaults else s.guidance_scale,
+            "steps": None if s.use_model_defaults else s.steps}
+
+
 def settings_request(context: bpy.types.Context) -> GenerationRequest:
     """The panel's settings as the project's one request: one prompt, or the timeline's segments
     (``Scene.mdd.mode``). Guidance scale and steps are the model's own unless the panel overrides them."""
     s = context.scene.mdd
-    options = {"samples": s.samples, "seed": s.seed, "scale": None if s.use_model_defaults else s.guidance_scale,
-               "steps": None if s.use_model_defaults else s.steps}
+    options = _sampling(s)
     if s.mode == "TIMELINE":
         return GenerationRequest(timeline_segments(s), overlap=s.overlap, **options)
     return GenerationRequest(((s.prompt.strip(), length_frames(s)),), **options)
@@ -70,13 +77,26 @@ def _backend(context: bpy.types.Context) -> tuple[str, str, str]:
     return model_dir, getattr(prefs, "device", "CPU"), python
 
 
-def key_generated(context: bpy.types.Context, request: GenerationRequest, joints: np.ndarray, report=None) -> str:
-    """Key finished joints onto the panel's target (or a new rig); returns the message for the report."""
+def key_generated(context: bpy.types.Context, request: Request, joints: np.ndarray, report=None, *,
+                  target: str | None = None) -> str:  # fmt: skip
+    """Key finished joints onto the panel's target (or a new rig); returns the message for the report.
+
+    An edit (``EditRequest``) goes onto the armature named ``target`` (the one edited, whatever the panel shows
+    now) as a new batch of samples beside the source's; Replace never applies to it."""
     s = context.scene.mdd
-    keyed = generate_into_scene(context.scene, request, lambda *_: joints, target=s.target, keyer=_keyer(context),
-                                report=report, in_place=s.in_place, replace=s.regenerate == "REPLACE")  # fmt: skip
+    obj, replace = s.target, s.regenerate == "REPLACE"
+    if isinstance(request, EditRequest):
+        obj, replace = bpy.data.objects.get(target or "") if target else s.target, False
+        if obj is None:
+            raise ValueError(f"Edit: the armature {target!r} is gone; nothing was keyed")
+    keyed = generate_into_scene(context.scene, request, lambda *_: joints, target=obj, keyer=_keyer(context),
+                                report=report, in_place=s.in_place, replace=replace)  # fmt: skip
     s.target = keyed.obj
     message = f"{len(keyed.actions)} sample(s) keyed on {keyed.obj.name}: {', '.join(a.name for a in keyed.actions)}"
+    if isinstance(request, EditRequest):
+        a, b = request.range
+        first = first_frame(keyed.actions[0])
+        message += f"; scene frames {first + a}-{first + b - 1} generated from {request.prompt.strip()!r}"
     if request.markers:
         message += f"; {len(request.segments)} segment(s), {request.frames} frames, markers at frames " + \
             ", ".join(str(1 + f) for f in request.starts)
@@ -135,8 +155,110 @@ class MDD_OT_generate(bpy.types.Operator):
         self._run.close()  # Blender ended the operator (file load, window closed)
 
 
-def _done(context: bpy.types.Context, joints: np.ndarray, *, request: GenerationRequest, report) -> str:
-    return key_generated(context, request, joints, report=report)
+def _done(context: bpy.types.Context, joints: np.ndarray, *, request: Request, report,
+          target: str | None = None) -> str:  # fmt: skip
+    return key_generated(context, request, joints, report=report, target=target)
+
+
+def shown_sample(context: bpy.types.Context) -> bpy.types.Action | None:
+    """The target's shown action when it is a sample this add-on keyed (else None): what Edit edits."""
+    obj = context.scene.mdd.target
+    ad = obj.animation_data if obj is not None and obj.type == "ARMATURE" else None
+    act = ad.action if ad is not None else None
+    return act if act is not None and "mdd_batch" in act else None
+
+
+def edit_request(context: bpy.types.Context, kind: str) -> EditRequest:
+    """The panel's edit of the target's shown sample, checked: ``kind`` "RANGE" regenerates the preview range
+    (else the scene's frame range), "EXTEND" adds ``extend_seconds``; sampling as Generate's.
+
+    Scene frames map to the sample's motion frames by its first key (``keying.first_frame``: frame 1 for a
+    generated sample), one scene frame per motion frame (keys are at 20 fps, one per frame, whatever the scene's
+    fps). ValueError naming the range in scene frames, and the plan's reason, when it cannot be edited."""
+    s = context.scene.mdd
+    act = shown_sample(context)
+    if act is None:
+        what = "no target" if s.target is None else f"{s.target.name!r} shows no generated sample"
+        raise ValueError(f"Edit: {what}; generate a motion (or show a sample) first")
+    joints = source_joints(act)
+    first, frames = first_frame(act), len(joints)
+    options = {**_sampling(s), "source": act.name}
+    if kind == "EXTEND":
+        request = EditRequest("extend", s.edit_prompt, joints, new_frames=extend_frames(s), **options)
+        where = f"Extend {act.name!r} by {s.extend_seconds:g} s"
+    else:
+        start, end, which = edit_range(context.scene)
+        where = f"Edit {act.name!r}, frames {start}-{end} ({which})"
+        begin, stop = start - first, end + 1 - first
+        if begin < 0 or stop > frames:
+            raise ValueError(f"{where}: outside the sample (frames {first}-{first + frames - 1}); set the preview "
+                             "range to the part to regenerate")  # fmt: skip
+        if (begin, stop) == (0, frames):
+            raise ValueError(f"{where}: the whole sample; set the preview range (or the scene range) to the part "
+                             "to regenerate, or Generate a new motion")  # fmt: skip
+        request = EditRequest("edit", s.edit_prompt, joints, begin=begin, end=stop, **options)
+    try:
+        return request.check()
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
+
+
+class MDD_OT_edit(bpy.types.Operator):
+    """Regenerate the preview range (or the scene range) of the shown sample from the edit prompt, or extend it;
+    the result is a new sample on the same armature"""
+
+    bl_idname = "mdd.edit"
+    bl_label = "Edit Motion"
+    bl_options = {"REGISTER", "UNDO"}
+
+    kind: EnumProperty(
+        name="Edit", items=(("RANGE", "Regenerate Range", "Regenerate the preview range (or the scene range)"),
+                            ("EXTEND", "Extend", "Add motion after the sample's end")),
+    )  # fmt: skip
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        if context.scene is None or modal.active() is not None or not context.scene.mdd.edit_prompt.strip():
+            return False
+        act = shown_sample(context)
+        return act is not None and JOINTS_PROP in act
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        """Blocking (background mode, scripts): in process when torch and mdd_core import here, else the worker."""
+        try:
+            request = edit_request(context, self.kind)
+            target = context.scene.mdd.target.name
+            model_dir, device, python = _backend(context)
+            joints = find_generate_fn(model_dir, device, worker_python=python)(request, None)
+            self.report({"INFO"}, key_generated(context, request, joints, report=self.report, target=target))
+        except GenerationCancelled as err:
+            self.report({"WARNING"}, str(err))
+            return {"CANCELLED"}
+        except _EXPECTED as err:
+            return _fail(self, err)
+        return {"FINISHED"}
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        """Non-blocking (the UI): the worker's edit command through Generate's modal machinery."""
+        if bpy.app.background:
+            return self.execute(context)
+        model_dir, device, python = _backend(context)
+        try:
+            request = edit_request(context, self.kind)
+            job = start_job(request, model_dir, device, python)
+        except _EXPECTED as err:
+            return _fail(self, err)
+        done = functools.partial(_done, request=request, report=self.report, target=context.scene.mdd.target.name)
+        self._run = modal.ModalGeneration(job, done, report=self.report, progress=modal.BlenderProgress(context),
+                                          expected=_EXPECTED)  # fmt: skip
+        context.window_manager.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        return self._run.step(context, event.type)
+
+    def cancel(self, context: bpy.types.Context) -> None:
+        self._run.close()
 
 
 class MDD_OT_cancel_generate(bpy.types.Operator):
@@ -438,6 +560,6 @@ class MDD_OT_render_preview(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (MDD_OT_generate, MDD_OT_cancel_generate, MDD_OT_create_rig, MDD_OT_import_joints, MDD_OT_export_motion,
-           MDD_OT_activate_sample, MDD_OT_fill_bone_map, MDD_OT_segment_add, MDD_OT_segment_remove,
-           MDD_OT_segment_move, MDD_OT_render_preview)  # fmt: skip
+classes = (MDD_OT_generate, MDD_OT_edit, MDD_OT_cancel_generate, MDD_OT_create_rig, MDD_OT_import_joints,
+           MDD_OT_export_motion, MDD_OT_activate_sample, MDD_OT_fill_bone_map, MDD_OT_segment_add,
+           MDD_OT_segment_remove, MDD_OT_segment_move, MDD_OT_render_preview)  # fmt: skip

@@ -5,9 +5,9 @@ from __future__ import annotations
 import bpy
 
 from . import modal
-from .keying import FPS, shown_samples
-from .operators import PREVIEW_IMAGE
-from .properties import timeline_segments
+from .keying import FPS, JOINTS_PROP, first_frame, shown_samples
+from .operators import PREVIEW_IMAGE, shown_sample
+from .properties import edit_range, timeline_segments
 
 __all__ = ["MDD_UL_segments", "MDD_PT_main", "classes"]
 
@@ -59,6 +59,28 @@ def _draw_samples(layout: bpy.types.UILayout, obj: bpy.types.Object | None) -> N
     for act in samples:
         op = grid.operator("mdd.activate_sample", text=str(act.get("mdd_sample", act.name)), depress=act == shown)
         op.action = act.name
+
+
+def _draw_edit(layout: bpy.types.UILayout, context: bpy.types.Context) -> None:
+    """The Edit box on the shown sample: Regenerate Range (the preview range, else the scene's) and Extend."""
+    act = shown_sample(context)
+    if act is None:
+        return
+    s = context.scene.mdd
+    box = layout.box()
+    box.label(text=f"Edit {act.name!r}", icon="GREASEPENCIL")
+    if JOINTS_PROP not in act:
+        box.label(text="Keyed without its joints: generate it again to edit it", icon="INFO")
+        return
+    box.prop(s, "edit_prompt", text="")
+    start, end, which = edit_range(context.scene)
+    first = first_frame(act)
+    box.label(text=f"Frames {start}-{end} ({which}): {(start - first) / FPS:g}-{(end + 1 - first) / FPS:g} s",
+              icon="PREVIEW_RANGE")  # fmt: skip
+    box.operator("mdd.edit", text="Regenerate Range", icon="FILE_REFRESH").kind = "RANGE"
+    row = box.row(align=True)
+    row.prop(s, "extend_seconds")
+    row.operator("mdd.edit", text="Extend", icon="FORWARD").kind = "EXTEND"
 
 
 class MDD_PT_main(bpy.types.Panel):
@@ -113,6 +135,7 @@ class MDD_PT_main(bpy.types.Panel):
                 row.label(text=run.job.status_text)
             row.operator("mdd.cancel_generate", text="", icon="CANCEL")
         _draw_samples(layout, s.target)
+        _draw_edit(layout, context)
         layout.separator()
         col = layout.column(align=True)
         row = col.row(align=True)

@@ -19,7 +19,8 @@ from .keying import FPS
 from .python_check import cached_status
 
 __all__ = ["MDD_PG_bone_pair", "MDD_PG_segment", "MDD_PG_settings", "MDD_AddonPreferences", "classes",
-           "length_frames", "segment_frames", "timeline_segments", "addon_name", "bone_mapping"]  # fmt: skip
+           "length_frames", "segment_frames", "timeline_segments", "addon_name", "bone_mapping", "extend_frames",
+           "edit_range"]  # fmt: skip
 
 MIN_FRAMES, MAX_FRAMES, FRAMES_PER_TOKEN = 40, 196, 4  # SPEC §8: 40..196 frames, a multiple of 4
 
@@ -124,6 +125,14 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
         type=MDD_PG_bone_pair, name="Bone map", description="SMPL joint -> target bone, for non-SMPL armatures"
     )
     foot_lock: BoolProperty(name="Foot lock", description="Pin feet in contact when retargeting", default=True)
+    edit_prompt: StringProperty(
+        name="Edit prompt", default="a person jumps",
+        description="Text describing the regenerated range, or the motion added by Extend",
+    )  # fmt: skip
+    extend_seconds: FloatProperty(
+        name="Seconds", description="How much motion Extend adds after the shown sample (0.4 s to 9 s, rounded to "
+        "0.2 s, one token)", min=0.4, max=9.0, default=2.0, step=20, precision=1, unit="TIME_ABSOLUTE",
+    )  # fmt: skip
 
 
 class MDD_AddonPreferences(bpy.types.AddonPreferences):
@@ -172,6 +181,19 @@ def segment_frames(seconds: float) -> int:
 def timeline_segments(settings: MDD_PG_settings) -> tuple[tuple[str, int], ...]:
     """The timeline's rows as ((prompt, frames), ...)."""
     return tuple((row.prompt, segment_frames(row.seconds)) for row in settings.segments)
+
+
+def extend_frames(settings: MDD_PG_settings) -> int:
+    """Extend's length in frames: the nearest multiple of 4 (the edit plan refuses what is too short or long)."""
+    return int(FRAMES_PER_TOKEN * round(settings.extend_seconds * FPS / FRAMES_PER_TOKEN))
+
+
+def edit_range(scene: bpy.types.Scene) -> tuple[int, int, str]:
+    """(first, last, which) scene frames Regenerate Range replaces, both included: the preview range when it is
+    on, else the scene's frame range (``which``: "preview range" or "scene range")."""
+    if scene.use_preview_range:
+        return scene.frame_preview_start, scene.frame_preview_end, "preview range"
+    return scene.frame_start, scene.frame_end, "scene range"
 
 
 def bone_mapping(settings: MDD_PG_settings) -> dict[str, str] | None:

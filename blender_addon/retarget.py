@@ -84,7 +84,7 @@ def retarget_motion(
     if not name.strip():
         raise ValueError("name: must not be empty (actions are named after the prompt)")
     rest = mapped_rest_pose(obj, mapping)
-    joints = pm.check_joints(joints)
+    joints = source = pm.check_joints(joints)
     if in_place:
         joints = pm.in_place(joints)
     matrix_world = np.array(obj.matrix_world)
@@ -114,7 +114,8 @@ def retarget_motion(
         pose = pm.solve_pose(positions, rest)
         solved = SolvedMotion(pose, no_locations, tuple(mapping[j] for j in pm.JOINT_NAMES))
     meta = {"root_scale": scale, **(metadata or {})}
-    keyed = write_motion(obj, solved, name=name, scene=scene, active=active, metadata=meta, report=report)
+    keyed = write_motion(obj, solved, name=name, scene=scene, active=active, metadata=meta, report=report,
+                         joints=source)  # fmt: skip
     if specs:
         _set_switches(obj, cr.RIGIFY_SWITCHES)
     return keyed

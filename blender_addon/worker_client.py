@@ -2,7 +2,9 @@
 
 ``WorkerClient`` runs ``<python> -m mdd_core.worker`` and turns its stdout into a queue of
 events (a reader thread; ``bpy`` is never touched off the main thread). ``GenerationJob``
-is one ``GenerationRequest`` (a prompt or a timeline) on a worker, advanced either by ``poll()``
+is one ``GenerationRequest`` (a prompt or a timeline) or one ``EditRequest`` (an edit or an extension
+of a sample: the protocol's ``edit`` command, its clip written as a ``.npy`` file into a folder of the
+client's named after the worker's pid, removed with the job) on a worker, advanced either by ``poll()``
 from a modal operator's timer (never blocks) or by ``wait()`` (blocking, for background mode). A
 worker is kept alive between requests (``shared_worker``) so the model stays loaded. A worker that
 goes silent (no event for ``PING_AFTER`` s and no answer to a ping within ``DEAD_AFTER`` s more) is
@@ -15,7 +17,9 @@ import collections
 import json
 import os
 import queue
+import shutil
 import subprocess
+import tempfile
 import threading
 import time
 import uuid
@@ -25,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from mdd_core.edit_plan import EditRequest
 from mdd_core.errors import GenerationCancelled
 from mdd_core.request import GenerationRequest
 
@@ -35,6 +40,7 @@ _EOF = object()
 TERMINAL = ("done", "failed", "cancelled")
 PING_AFTER = 5.0  # seconds without any event before the job asks the worker whether it is still there
 DEAD_AFTER = 10.0  # seconds a ping may go unanswered: the worker's reader answers at once even mid-generation
+WORKER_PREFIX = "mdd-worker-"  # mdd_core.worker.RESULTS_PREFIX: a worker removes such folders of dead pids at start
 
 
 class WorkerError(RuntimeError):
@@ -59,6 +65,7 @@ class WorkerClient:
         self.stderr_tail: collections.deque[str] = collections.deque(maxlen=40)
         self.ready: dict[str, Any] | None = None
         self._send_lock = threading.Lock()
+        self._inputs: Path | None = None
         threading.Thread(target=self._pump_stdout, daemon=True, name="mdd-worker-out").start()
         threading.Thread(target=self._pump_stderr, daemon=True, name="mdd-worker-err").start()
 
@@ -115,10 +122,24 @@ class WorkerClient:
             raise WorkerError(self.exit_message())
         return event
 
+    def input_path(self, name: str) -> Path:
+        """Where to write a file for this worker to read: a folder ``mdd-worker-<pid>-in-*`` of the temporary
+        folder, made on first use, removed when this client ends the worker (or, should Blender die first, by the
+        next worker's start, as the results folders of workers that are gone)."""
+        if self._inputs is None or not self._inputs.is_dir():
+            self._inputs = Path(tempfile.mkdtemp(prefix=f"{WORKER_PREFIX}{self.proc.pid}-in-"))
+        return self._inputs / name
+
+    def _remove_inputs(self) -> None:
+        if self._inputs is not None:
+            shutil.rmtree(self._inputs, ignore_errors=True)
+            self._inputs = None
+
     def kill(self) -> None:
         if self.alive:
             self.proc.kill()
         self.proc.wait()
+        self._remove_inputs()
 
     def close(self, timeout: float = 5.0) -> None:
         """Ask the worker to shut down; kill it if it does not within ``timeout`` s."""
@@ -134,6 +155,7 @@ class WorkerClient:
                 stream.close()
             except OSError:
                 pass
+        self._remove_inputs()
 
 
 _WORKERS: dict[tuple[str, tuple[tuple[str, str], ...]], WorkerClient] = {}
@@ -160,10 +182,12 @@ class GenerationJob:
     """One request on a worker. States: starting -> loading -> running -> done | failed | cancelled.
 
     The result carries, besides ``joints``, where each segment starts and ends, its prompts and the
-    window seams (one segment for a single prompt).
+    window seams (one segment for a single prompt). An ``EditRequest`` is sent as the ``edit`` command, its
+    clip as a ``.npy`` file (``WorkerClient.input_path``) that goes when the job ends; its result also has
+    ``generated``, the frames the model made.
     """
 
-    def __init__(self, client: WorkerClient, request: GenerationRequest, *, model: str | None = None,
+    def __init__(self, client: WorkerClient, request: GenerationRequest | EditRequest, *, model: str | None = None,
                  device: str = "cpu", cancel_grace: float = 5.0, ping_after: float = PING_AFTER,
                  dead_after: float = DEAD_AFTER) -> None:  # fmt: skip
         self.request = request
@@ -171,9 +195,15 @@ class GenerationJob:
         self.segment_ends: list[int] = []
         self.prompts: list[str] = []
         self.seam_frames: list[int] = []
+        self.generated: tuple[int, int] | None = None
         self._ping_after, self._dead_after = ping_after, dead_after
-        self._start(client, {"cmd": "generate", "model": model, "device": device, "request": request.to_json()},
-                    request.steps or 0, cancel_grace)  # fmt: skip
+        self._input: Path | None = None
+        message: dict[str, Any] = {"cmd": "generate", "model": model, "device": device, "request": request.to_json()}
+        if isinstance(request, EditRequest):
+            self._input = client.input_path(f"edit-{uuid.uuid4().hex[:12]}.npy")
+            np.save(self._input, request.joints, allow_pickle=False)
+            message.update(cmd="edit", joints=str(self._input))
+        self._start(client, message, request.steps or 0, cancel_grace)
 
     def _start(self, client: WorkerClient, request: dict[str, Any], total: int, cancel_grace: float) -> None:
         self.client = client
@@ -217,6 +247,9 @@ class GenerationJob:
 
     def _end(self, state: str, error: str | None = None) -> None:
         self.state, self.error = state, error
+        if self._input is not None:  # the worker has read the clip, or never will
+            self._input.unlink(missing_ok=True)
+            self._input = None
 
     def cancel(self) -> None:
         """Ask the worker to stop at its next step; it is killed if it has not stopped ``cancel_grace`` s later."""
@@ -296,6 +329,8 @@ class GenerationJob:
         self.segment_ends = [int(f) for f in data["segment_ends"]]
         self.prompts = [str(p) for p in data["prompts"]]
         self.seam_frames = [int(f) for f in data["seam_frames"]]
+        if "generated" in data.files:
+            self.generated = tuple(int(f) for f in data["generated"])
 
     def wait(self, callback: Callable[[int, int], object] | None = None, timeout: float | None = None) -> np.ndarray:
         """Block until the end; ``callback(step, total)`` on progress (False cancels). Returns the joints."""
