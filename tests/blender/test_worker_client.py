@@ -54,3 +54,29 @@ def test_cancel_of_a_worker_that_does_not_answer_kills_it(tmp_path):
     assert job.status_text == "MDD: cancelling..."
     assert _until_finished(job, timeout=10) == "cancelled" and not client.alive
     client.close()
+
+
+def test_an_edit_writes_its_clip_beside_the_worker_and_removes_it(tmp_path):
+    """The clip of an edit goes to ``mdd-worker-<pid>-in-*`` (removed as stale once that pid is gone, by the
+    worker's own rule) and is removed when the job ends; the folder goes with the worker (here killed: it did
+    not stop after Cancel)."""
+    import numpy as np
+
+    from blender_addon import worker_client
+    from mdd_core.edit_plan import EditRequest
+    from mdd_core.worker import RESULTS_PREFIX
+
+    assert worker_client.WORKER_PREFIX == RESULTS_PREFIX
+    stuck = tmp_path / "python"
+    stuck.write_text("#!/bin/sh\nexec sleep 30\n")
+    stuck.chmod(0o755)
+    client = WorkerClient(str(stuck))
+    joints = np.random.default_rng(0).normal(size=(60, 22, 3)).astype(np.float32)
+    job = GenerationJob(client, EditRequest("edit", "a person jumps", joints, begin=20, end=40), cancel_grace=0.2)
+    clip = job._input
+    assert clip.parent.name.startswith(f"{RESULTS_PREFIX}{client.proc.pid}-in-")
+    assert np.array_equal(np.load(clip, allow_pickle=False), joints)
+    job.cancel()
+    assert _until_finished(job, timeout=10) == "cancelled" and not client.alive
+    assert not clip.exists() and not clip.parent.exists()
+    client.close()
