@@ -22,7 +22,7 @@ object's animation data and the scene's frame range (``_Undo``).
 The joints a sample was keyed from are kept with its action, so that it can be edited later
 (``operators.MDD_OT_edit``), after a save and reload too: ``mdd_joints``, an ID property holding
 the (T, 22, 3) float32 joints flat (an ``IDPropertyArray`` of typecode 'f': exact, no pickle, no
-file beside the .blend; 52 KB and ~20 µs to write per 196-frame sample), and ``mdd_frame_start``,
+file beside the .blend; 50.5 KiB and ~20 µs to write per 196-frame sample), and ``mdd_frame_start``,
 the scene frame of its first key (``source_joints``, ``motion_frame``).
 """
 

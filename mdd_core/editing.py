@@ -10,6 +10,10 @@ those tokens are fixed, the others are sampled from the prompt. Three operations
     out = extend_motion(pipe, joints, 60, "a person sits down")        # 3 s more after the clip
     out.joints  # (samples, T', 22, 3)
 
+The plans (which frames form the window, which tokens are fixed) are numpy only, in
+``mdd_core.edit_plan`` (re-exported here), so that the Blender add-on refuses a bad range without torch;
+``run_edit`` runs the add-on's ``EditRequest`` (in process, or the worker's ``edit`` command).
+
 How the pieces are put together:
 
 * **Tokens.** The kept clip is turned into HumanML3D features over the whole clip
