@@ -290,3 +290,36 @@ def test_an_edit_on_a_retargeted_armature_goes_through_the_same_keyer(addon, tin
     kept = heads(range(1, 41))
     assert bpy.ops.mdd.edit(kind="RANGE") == {"FINISHED"}
     np.testing.assert_allclose(heads(range(1, 41)), kept, rtol=0, atol=1e-5)
+
+
+def test_invoke_runs_the_edit_modal_through_the_worker(addon, tiny_model, monkeypatch):
+    """``invoke`` as in the UI (Blender cannot run it headless: ``bpy.app.background`` is patched off, the window's
+    timer and progress bar are a recorder): a worker job, the modal steps, then one new action."""
+    import types
+
+    obj, source = _generated(addon)
+    _preview(addon, 21, 48)
+    rec = Recorder()
+    handlers = []
+    fake_bpy = types.SimpleNamespace(**{k: getattr(bpy, k) for k in ("data", "path", "types", "ops")},
+                                     app=types.SimpleNamespace(background=False))  # fmt: skip
+    monkeypatch.setattr(operators, "bpy", fake_bpy)
+    monkeypatch.setattr(modal, "BlenderProgress", lambda context: rec)
+    context = types.SimpleNamespace(scene=addon, preferences=bpy.context.preferences,
+                                    window_manager=types.SimpleNamespace(modal_handler_add=handlers.append))
+    op = types.SimpleNamespace(kind="RANGE", report=rec.report)
+    before = len(bpy.data.actions)
+    request = operators.edit_request(bpy.context, "RANGE")  # what invoke sends: the source sample's edit
+    assert operators.MDD_OT_edit.invoke(op, context, None) == {"RUNNING_MODAL"} and handlers == [op]
+    assert modal.active() is op._run and not bpy.ops.mdd.edit.poll()  # one run at a time
+    deadline = time.monotonic() + 60
+    answer = {"PASS_THROUGH"}
+    while answer == {"PASS_THROUGH"}:
+        assert time.monotonic() < deadline
+        time.sleep(modal.TIMER_STEP / 2)
+        answer = operators.MDD_OT_edit.modal(op, bpy.context, types.SimpleNamespace(type="TIMER"))
+    assert answer == {"FINISHED"}, rec.reports
+    assert len(bpy.data.actions) == before + 1 and obj.animation_data.action.name == f"edit: {EDIT} [0]"
+    assert modal.active() is None and rec.ended == 1
+    np.testing.assert_allclose(source_joints(obj.animation_data.action), _expected(tiny_model, request)[0],
+                               rtol=0, atol=1e-5)  # fmt: skip
