@@ -153,6 +153,19 @@ def test_regenerate_range_keeps_the_frames_before_it_and_adds_one_action(addon, 
     np.testing.assert_allclose(evaluated_joints(obj, [1, 40, 80]), heads[[0, 39, 79]], atol=1e-6)
 
 
+@pytest.mark.parametrize(("first", "last", "kept"), [(1, 24, slice(24, FRAMES)), (57, FRAMES, slice(0, 56))])
+def test_an_edit_of_either_end_keeps_every_other_frame_exactly(addon, first, last, kept):
+    """At the clip's start the rest is the source's unmoved; to the clip's end, everything before it."""
+    obj, source = _generated(addon)
+    heads = evaluated_joints(obj, np.arange(1, FRAMES + 1))
+    _preview(addon, first, last)
+    assert bpy.ops.mdd.edit(kind="RANGE") == {"FINISHED"}
+    assert np.array_equal(source_joints(obj.animation_data.action)[kept], source_joints(source)[kept])
+    new_heads = evaluated_joints(obj, np.arange(1, FRAMES + 1))
+    np.testing.assert_allclose(new_heads[kept], heads[kept], rtol=0, atol=1e-5)
+    assert not np.allclose(new_heads[first - 1:last], heads[first - 1:last], atol=1e-3)
+
+
 def test_extend_adds_seconds_after_the_sample(addon, tiny_model):
     obj, source = _generated(addon)
     heads = evaluated_joints(obj, np.arange(1, FRAMES + 1))
