@@ -75,8 +75,9 @@ def retarget_motion(
     """Key SMPL-22 ``joints`` ((S, T, 22, 3) or (T, 22, 3), metres, Y up, 20 fps) onto armature ``obj``.
 
     ``mapping=None`` uses the best-matching preset. Bones between mapped ones stay
-    unposed. ``foot_lock`` pins the feet where they are in contact: ``contacts`` ((S, T, 2) or
-    (T, 2) bool, left and right) says where, else ``retarget_math.foot_contacts`` finds them.
+    unposed. ``foot_lock`` holds the feet still where they are in contact: ``contacts`` ((S, T, 4) or
+    (T, 4) bool, [L ankle, L toe, R ankle, R toe], e.g. the model's ``retarget_math.contacts_from_features``;
+    or (..., 2): the ankles) says where, else ``retarget_math.foot_contacts`` finds them in the motion.
     On any error the scene is left as it was.
     """
     if mapping is None:
@@ -92,14 +93,14 @@ def retarget_motion(
     motion = placement.armature_motion(joints, matrix_world, rest.heads, scale=scale)
     if not foot_lock:
         contacts = None
-    elif contacts is None:
-        contacts = rm.foot_contacts(joints)
+    elif contacts is None:  # joints only: contacts of the motion itself, ankles and toes
+        contacts = rm.foot_contacts(joints, toes=True)
     else:
         contacts = np.asarray(contacts, dtype=bool)
         contacts = contacts[None] if contacts.ndim == 2 else contacts
-        if contacts.shape != (*joints.shape[:2], 2):
-            raise ValueError(f"contacts: expected ({joints.shape[0]}, {joints.shape[1]}, 2) left/right flags, "
-                             f"got {contacts.shape}")  # fmt: skip
+        if contacts.shape[:2] != joints.shape[:2] or contacts.shape[2:] not in ((2,), (4,)):
+            raise ValueError(f"contacts: expected ({joints.shape[0]}, {joints.shape[1]}, 4) flags [L ankle, L toe, "
+                             f"R ankle, R toe] or (..., 2) ankles, got {contacts.shape}")  # fmt: skip
     lin = matrix_world[:3, :3]
     floor = (lin.T @ np.array([0.0, 0.0, 1.0]), np.linalg.solve(lin, [0.0, 0.0, 1.0]))  # world Z, in armature space
     positions = rm.retarget_positions(motion, rest, root_scale=1.0, contacts=contacts, floor=floor)

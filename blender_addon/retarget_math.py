@@ -20,7 +20,7 @@ from . import posemath as pm
 
 __all__ = [
     "PRESETS", "match_preset", "check_mapping", "leg_length", "to_target_proportions", "foot_contacts",
-    "lock_feet", "retarget_positions", "onto_floor",
+    "contacts_from_features", "lock_feet", "retarget_positions", "onto_floor",
 ]  # fmt: skip
 
 _MIXAMO = (
@@ -121,24 +121,41 @@ def to_target_proportions(joints: np.ndarray, rest: pm.RestPose, root: np.ndarra
 
 
 def foot_contacts(joints_y: np.ndarray, *, speed: float = CONTACT_SPEED_M_S, height: float = CONTACT_HEIGHT_M,
-                  fps: float = 20.0) -> np.ndarray:  # fmt: skip
-    """(..., T, 2) bool, left and right: ankle slower than ``speed`` m/s (HumanML3D's contact threshold,
-    0.89 m/s) and within ``height`` m of its lowest.
+                  fps: float = 20.0, toes: bool = False) -> np.ndarray:  # fmt: skip
+    """(..., T, 2) bool, left and right ankle: slower than ``speed`` m/s (HumanML3D's contact threshold,
+    0.89 m/s) and within ``height`` m of its lowest. ``toes=True`` adds the toes by the same test:
+    (..., T, 4) in the features' order [L ankle, L toe, R ankle, R toe].
 
     ``joints_y`` (..., T, 22, 3) are metres, Y up. The speed is the forward difference
     (the last frame repeats the one before), as HumanML3D's contact labels are.
     """
     p = np.asarray(joints_y, dtype=np.float64)
-    out = np.zeros(p.shape[:-2] + (2,), dtype=bool)
+    tested = [j for leg in _LEGS for j in (leg[2], leg[3])] if toes else [leg[2] for leg in _LEGS]
+    out = np.zeros(p.shape[:-2] + (len(tested),), dtype=bool)
     if p.shape[-3] < 2:
         return out
-    for side, (_, _, ankle, _) in enumerate(_LEGS):
-        a = p[..., ankle, :]
+    for col, joint in enumerate(tested):
+        a = p[..., joint, :]
         v = np.linalg.norm(np.diff(a, axis=-2), axis=-1) * fps
         v = np.concatenate([v, v[..., -1:]], axis=-1)
         low = a[..., 1] - a[..., 1].min(axis=-1, keepdims=True) < height
-        out[..., side] = (v < speed) & low
+        out[..., col] = (v < speed) & low
     return out
+
+
+def contacts_from_features(features: np.ndarray, frames: int | None = None, *, threshold: float = 0.5) -> np.ndarray:
+    """(..., T, 4) bool foot contacts [L ankle, L toe, R ankle, R toe] from HumanML3D features (..., R, 263).
+
+    The model predicts them as the last four feature columns (0/1 in the data, continuous when
+    generated, so ``threshold`` splits them). Features of a clip have T - 1 rows (encoded from
+    joints) or T (generated); ``frames`` = T repeats the last row where one is missing.
+    """
+    f = np.asarray(features, dtype=np.float64)
+    out = f[..., -4:] > threshold
+    if frames is not None and out.shape[-2] < frames:
+        pad = np.repeat(out[..., -1:, :], frames - out.shape[-2], axis=-2)
+        out = np.concatenate([out, pad], axis=-2)
+    return out[..., :frames, :] if frames is not None else out
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -147,48 +164,104 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
 
 
-def lock_feet(positions: np.ndarray, contacts: np.ndarray, rest: pm.RestPose, *, blend: int = 3) -> np.ndarray:
-    """Pin each ankle where its foot is in contact and re-solve hip-knee-ankle by two-bone IK.
+def _filled(mask: np.ndarray, gap: int) -> np.ndarray:
+    """``mask`` with False runs of at most ``gap`` frames between True ones filled (contact flicker)."""
+    out = mask.copy()
+    runs = _runs(mask)
+    for (_, b), (a, _) in zip(runs[:-1], runs[1:], strict=True):
+        if a - b - 1 <= gap:
+            out[b + 1 : a] = True
+    return out
 
-    ``positions`` (T, 22, 3) in the target's proportions (armature space), ``contacts``
-    (T, 2). An ankle is held at its mean position over each contact run and eased to and
-    from it over ``blend`` frames; the foot moves rigidly with it. Thigh and shin keep
-    their rest lengths and the knee stays in the leg's current bend plane.
+
+def _foot_offsets(src: np.ndarray, ankle_c: np.ndarray, toe_c: np.ndarray, floor_h: np.ndarray,
+                  height: np.ndarray, lift: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(T, 3) translation of one foot (ankle and toe rigidly) that holds it still where it touches the floor.
+
+    ``src`` (T, 2, 3): the ankle and toe; ``ankle_c``, ``toe_c`` (T,): their contacts; ``floor_h`` (2,) their
+    heights standing (the rest's). During a contact run the touching joint (the ankle while it is down,
+    else the toe: heel strike, then roll onto the toe) keeps one horizontal position, handing over
+    where the other joint is at that moment so nothing jumps; the run's offsets are centred (mean
+    zero) to stretch the leg least, and the run is lowered or raised once onto the floor. Between
+    runs the offset is eased from one to the next over the whole swing, so the foot catches up in
+    the air: the old lock released it over 3 frames while still low, a burst that GMD counts as skating.
+    """
+    n = len(src)
+    offsets = np.zeros((n, 3))
+    runs = _runs(ankle_c | toe_c)
+    if not runs:
+        return offsets
+
+    def horiz(v: np.ndarray) -> np.ndarray:
+        return v - (v @ height)[..., None] * lift
+
+    for a, b in runs:
+        k = np.where(ankle_c[a : b + 1], 0, 1)  # 0 ankle, 1 toe: the joint that holds
+        pinned = src[np.arange(a, b + 1), k]  # (L, 3)
+        anchor = horiz(pinned[0])
+        g = np.zeros((b - a + 1, 3))
+        for i in range(b - a + 1):
+            if i and k[i] != k[i - 1]:  # hand over: the new joint's current (offset) position
+                anchor = horiz(src[a + i - 1, k[i]]) + g[i - 1]
+            g[i] = anchor - horiz(pinned[i])
+        g -= g.mean(axis=0)
+        up = float(np.median(floor_h[k] - pinned @ height))  # onto the floor, once per run
+        offsets[a : b + 1] = g + up * lift
+    for (_, b), (a, _) in zip(runs[:-1], runs[1:], strict=True):
+        t = (np.arange(b + 1, a) - b) / (a - b)
+        s = (3 * t**2 - 2 * t**3)[:, None]  # smoothstep: no speed step at either end
+        offsets[b + 1 : a] = (1 - s) * offsets[b] + s * offsets[a]
+    offsets[: runs[0][0]] = offsets[runs[0][0]]  # held before the first and after the last contact
+    offsets[runs[-1][1] + 1 :] = offsets[runs[-1][1]]
+    return offsets
+
+
+def _two_bone_ik(p: np.ndarray, want: np.ndarray, hip: int, knee: int, ankle: int, la: float,
+                 lb: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(knee, ankle) (T, 3) placing the ankle at ``want`` from the fixed hip, thigh ``la`` and shin ``lb`` long,
+    the knee in the leg's current bend plane; out of reach, the leg points at ``want``."""
+    h, k = p[:, hip], p[:, knee]
+    to = want - h
+    d = np.linalg.norm(to, axis=-1, keepdims=True)
+    u = to / np.maximum(d, 1e-9)
+    d = np.clip(d, abs(la - lb) + 1e-6, la + lb - 1e-6)
+    v = (k - h) - np.sum((k - h) * u, -1, keepdims=True) * u
+    bad = np.linalg.norm(v, axis=-1, keepdims=True) < 1e-6  # straight leg: keep the old knee direction
+    v = np.where(bad, k - h, v)
+    v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+    cos_a = np.clip((la**2 + d**2 - lb**2) / (2 * la * d), -1.0, 1.0)
+    return h + la * (cos_a * u + np.sqrt(1 - cos_a**2) * v), h + d * u
+
+
+def lock_feet(positions: np.ndarray, contacts: np.ndarray, rest: pm.RestPose, *, gap: int = 2,
+              floor: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:  # fmt: skip
+    """Hold each foot still where it is in contact and re-solve hip-knee-ankle by two-bone IK.
+
+    ``positions`` (T, 22, 3) in the target's proportions (armature space). ``contacts`` (T, 4):
+    [L ankle, L toe, R ankle, R toe] (the model's own, or ``foot_contacts(..., toes=True)``), or (T, 2):
+    the ankles only. Gaps of up to ``gap`` frames inside a contact are closed. ``floor`` = (height,
+    lift) as ``onto_floor``'s puts each contact on the rest's floor (default: armature Y up). The foot
+    moves rigidly with its ankle (its rotation is the motion's); hips and everything above stay as they
+    are; thigh and shin keep their rest lengths and the knee stays in the leg's current bend plane.
     """
     p = np.array(positions, dtype=np.float64)
-    n = len(p)
+    c = np.asarray(contacts, dtype=bool)
+    if c.shape[-1] == 2:  # ankles only: the toe never holds on its own
+        c = np.stack([c[:, 0], np.zeros_like(c[:, 0]), c[:, 1], np.zeros_like(c[:, 1])], axis=-1)
+    height, lift = floor if floor is not None else (np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    height, lift = np.asarray(height, dtype=np.float64), np.asarray(lift, dtype=np.float64)
     r = rest.heads
     for side, (hip, knee, ankle, toe) in enumerate(_LEGS):
-        want = p[:, ankle].copy()
-        weight = np.zeros(n)
-        for a, b in _runs(contacts[:, side]):
-            anchor = p[a : b + 1, ankle].mean(axis=0)
-            lo, hi = max(0, a - blend), min(n - 1, b + blend)
-            t = np.arange(lo, hi + 1)
-            w = np.clip(np.minimum((t - (a - blend)) / (blend + 1), ((b + blend) - t) / (blend + 1)), 0.0, 1.0)
-            w[(t >= a) & (t <= b)] = 1.0
-            better = w > weight[t]
-            want[t[better]] = (1 - w[better, None]) * p[t[better], ankle] + w[better, None] * anchor
-            weight[t[better]] = w[better]
-        moved = weight > 0
+        ac, tc = _filled(c[:, 2 * side], gap), _filled(c[:, 2 * side + 1], gap)
+        floor_h = r[[ankle, toe]] @ height
+        shift = _foot_offsets(p[:, [ankle, toe]], ac, tc, floor_h, height, lift)
+        moved = np.abs(shift).max(axis=-1) > 0
         if not moved.any():
             continue
         la, lb = np.linalg.norm(r[knee] - r[hip]), np.linalg.norm(r[ankle] - r[knee])
-        h, k = p[moved, hip], p[moved, knee]
-        to = want[moved] - h
-        d = np.linalg.norm(to, axis=-1, keepdims=True)
-        u = to / np.maximum(d, 1e-9)
-        d = np.clip(d, abs(la - lb) + 1e-6, la + lb - 1e-6)
-        v = (k - h) - np.sum((k - h) * u, -1, keepdims=True) * u
-        bad = np.linalg.norm(v, axis=-1, keepdims=True) < 1e-6  # straight leg: keep the old knee direction
-        v = np.where(bad, p[moved, knee] - h, v)
-        v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
-        cos_a = np.clip((la**2 + d**2 - lb**2) / (2 * la * d), -1.0, 1.0)
-        new_knee = h + la * (cos_a * u + np.sqrt(1 - cos_a**2) * v)
-        new_ankle = h + d * u
-        shift = new_ankle - p[moved, ankle]
+        new_knee, new_ankle = _two_bone_ik(p[moved], p[moved, ankle] + shift[moved], hip, knee, ankle, la, lb)
+        p[moved, toe] += new_ankle - p[moved, ankle]
         p[moved, knee], p[moved, ankle] = new_knee, new_ankle
-        p[moved, toe] += shift
     return p
 
 
@@ -218,11 +291,11 @@ def retarget_positions(
 
     The pelvis path is ``root_scale`` times the motion's (about the armature origin);
     ``floor`` = (height, lift) puts the feet on the rest's floor (``onto_floor``);
-    ``contacts`` (S, T, 2) pins the feet (``lock_feet``).
+    ``contacts`` (S, T, 4) or (S, T, 2) pins the feet (``lock_feet``).
     """
     out = to_target_proportions(joints, rest, root_scale * np.asarray(joints)[..., pm.PELVIS, :])
     if floor is not None:
         out = onto_floor(out, rest, *floor)
     if contacts is not None:
-        out = np.stack([lock_feet(out[s], contacts[s], rest) for s in range(len(out))])
+        out = np.stack([lock_feet(out[s], contacts[s], rest, floor=floor) for s in range(len(out))])
     return out
