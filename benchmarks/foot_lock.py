@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -89,10 +90,12 @@ def mixamo_rig(rest_y: np.ndarray, *, units: float = 100.0, name: str = "Mixamo"
     return obj
 
 
-def evaluated_joints(obj: bpy.types.Object, frames: range) -> np.ndarray:
-    """Heads of the mapped bones (T, 22, 3) in Blender's evaluated pose, Y-up metres relative to ``obj``'s location."""
+def evaluated_joints(obj: bpy.types.Object, frames: range, names: list[str] | None = None) -> np.ndarray:
+    """Heads of the mapped bones (T, 22, 3) in Blender's evaluated pose, Y-up metres relative to ``obj``'s location.
+
+    ``names``: the bones in SMPL order (default: the Mixamo rig's)."""
     scene = bpy.context.scene
-    names = [PREFIX + rm.PRESETS["MIXAMO"][j] for j in pm.JOINT_NAMES]
+    names = names or [PREFIX + rm.PRESETS["MIXAMO"][j] for j in pm.JOINT_NAMES]
     out = np.zeros((len(frames), pm.NUM_JOINTS, 3))
     for t, f in enumerate(frames):
         scene.frame_set(int(f))
@@ -116,16 +119,54 @@ def _skating(joints: np.ndarray) -> dict[str, float]:
     return {"ratio": r.ratio, "slid_m": r.total_distance_m}
 
 
-def measure_clip(obj: bpy.types.Object, joints: np.ndarray, name: str = "clip") -> dict[str, object]:
-    """Skating of ``joints`` and of its retargets onto ``obj`` without and with foot lock (the module docstring)."""
+_LEG_BONES = (pm.L_KNEE, pm.R_KNEE, pm.L_ANKLE, pm.R_ANKLE)  # thighs and shins: the segments ending there
+
+
+def leg_error_deg(got: np.ndarray, plain: np.ndarray) -> float:
+    """Mean angle (degrees) between the thighs and shins of ``got`` and ``plain`` (T, 22, 3), over frames.
+
+    Without the lock the retarget follows the motion's bone directions exactly (``tests/blender/test_retarget.py``),
+    so against ``plain`` this is the leg error the lock costs."""
+    def dirs(p: np.ndarray) -> np.ndarray:
+        d = p[:, list(_LEG_BONES)] - p[:, [pm.PARENTS[j] for j in _LEG_BONES]]
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    cos = np.clip(np.sum(dirs(got) * dirs(plain), axis=-1), -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos)).mean())
+
+
+def hip_jump_m(got: np.ndarray, plain: np.ndarray) -> float:
+    """Largest per-frame change of the pelvis offset that the lock adds (m): 0 when it leaves the hips alone."""
+    off = got[:, pm.PELVIS] - plain[:, pm.PELVIS]
+    return float(np.linalg.norm(np.diff(off, axis=0), axis=-1).max()) if len(off) > 1 else 0.0
+
+
+def measure_clip(obj: bpy.types.Object, joints: np.ndarray, name: str = "clip", *, contacts: np.ndarray | None = None,
+                 names: list[str] | None = None, mapping: dict[str, str] | None = None) -> dict[str, object]:
+    """Skating of ``joints`` and of its retargets onto ``obj`` without and with foot lock (the module docstring).
+
+    ``contacts`` (T, 4), the model's own, adds a ``model lock`` retarget using them; ``names``/``mapping``
+    are the rig's bones in SMPL order / SMPL joint -> bone (default: the Mixamo rig's, the preset)."""
     joints = pm.check_joints(joints)[0]
     row: dict[str, object] = {"clip": name, "frames": len(joints), "source": _skating(joints)}
-    for lock in (False, True):
+    runs = [("no lock", False, None), ("lock", True, None)]
+    if contacts is not None:
+        runs.append(("model lock", True, contacts))
+    plain = None
+    for key, lock, given in runs:
         start = time.perf_counter()
-        retarget.retarget_motion(obj, joints, name=f"{name} lock={lock}", foot_lock=lock)
-        row["retarget_s" if lock else "retarget_plain_s"] = time.perf_counter() - start
-        row["lock" if lock else "no lock"] = _skating(evaluated_joints(obj, range(1, len(joints) + 1)))
-    row["pinned"] = float(rm.foot_contacts(joints).any(axis=-1).mean())
+        retarget.retarget_motion(obj, joints, name=f"{name} {key}", foot_lock=lock, contacts=given, mapping=mapping)
+        row[{"no lock": "retarget_plain_s", "lock": "retarget_s"}.get(key, "retarget_model_s")] = \
+            time.perf_counter() - start  # fmt: skip
+        got = evaluated_joints(obj, range(1, len(joints) + 1), names)
+        row[key] = _skating(got)
+        if plain is None:
+            plain = got
+        else:
+            row[key].update(leg_deg=leg_error_deg(got, plain), hip_jump_m=hip_jump_m(got, plain))
+    row["pinned"] = float(rm.foot_contacts(joints, toes=True).any(axis=-1).mean())
+    if contacts is not None:
+        row["model pinned"] = float(np.asarray(contacts).any(axis=-1).mean())
     return row
 
 
@@ -166,23 +207,128 @@ def _table(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
+# Locomotion prompts for ``--generated``: walks, runs and turns, the motions whose feet should stay put.
+PROMPTS = (
+    "a person walks forward", "a person walks forward slowly", "a man walks briskly forward",
+    "a person walks in a circle", "a person walks forward then turns around and walks back",
+    "a person walks backwards", "a person walks forward and turns left", "a person walks to the right",
+    "a person jogs forward", "a person runs forward", "a person runs in a circle", "a person turns around",
+    "a person turns right and walks away", "a person walks diagonally to the left", "a person strolls casually",
+    "a person walks sideways to the left", "a person runs and then stops", "a person marches forward",
+    "a person walks forward with long strides", "a person walks around in a zigzag",
+)  # fmt: skip
+GENERATED = ROOT / "outputs" / "foot_lock_generated"
+
+
+def generated_motions(n: int, *, frames: int = 160, steps: int | None = None,
+                      cache: Path = GENERATED) -> list[tuple[str, np.ndarray, np.ndarray]]:  # fmt: skip
+    """(name, joints (T, 22, 3), model contacts (T, 4) bool) of ``n`` motions of the embedded default model.
+
+    Motion ``i`` is ``PROMPTS[i % 20]`` with seed ``i``, ``frames`` long, at the model's default steps
+    (``steps``: fewer). Cached in ``cache`` as ``.npy`` (joints, and the features' last four columns)."""
+    cache.mkdir(parents=True, exist_ok=True)
+    tag = f"f{frames}_s{steps or 'default'}"
+    out, missing = [], []
+    for i in range(n):
+        prompt = PROMPTS[i % len(PROMPTS)]
+        stem = cache / f"{i:02d}_{tag}"
+        if (stem.parent / f"{stem.name}_joints.npy").is_file():
+            out.append((i, prompt, np.load(f"{stem}_joints.npy"), np.load(f"{stem}_contacts.npy")))
+        else:
+            missing.append((i, prompt))
+    if missing:
+        import torch
+
+        from mdd_core.pipeline import MDDPipeline
+
+        torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+        pipe = MDDPipeline.from_pretrained()
+        for i, prompt in missing:
+            res = pipe(prompt, frames=frames, seed=i, steps=steps)
+            features, joints = res.motion(0)
+            contacts = rm.contacts_from_features(features, len(joints))
+            stem = cache / f"{i:02d}_{tag}"
+            np.save(f"{stem}_joints.npy", joints.astype(np.float32))
+            np.save(f"{stem}_contacts.npy", contacts)
+            out.append((i, prompt, joints, contacts))
+    out.sort(key=lambda r: r[0])
+    return [(f"{i:02d} {prompt}", np.asarray(j, dtype=np.float64), np.asarray(c, dtype=bool))
+            for i, prompt, j, c in out]  # fmt: skip
+
+
+def smpl_rig() -> tuple[bpy.types.Object, dict[str, str]]:
+    """The add-on's SMPL-22 rig at the template (the generated motions' own proportions), mapped joint -> bone."""
+    from blender_addon.rig import build_rig
+
+    return build_rig(bpy.context.scene), {j: j for j in pm.JOINT_NAMES}
+
+
+def _generated_table(rows: list[dict[str, object]]) -> str:
+    keys = ("source", "no lock", "lock", "model lock")
+    head = ("| clip | rig | pinned: motion | model | skating: source | no lock | lock | model lock | "
+            "slid m: source | no lock | lock | model lock | leg °: lock | model lock |\n"
+            "| --- | --- |" + " ---: |" * 12)  # fmt: skip
+    lines = [head]
+
+    def line(label: str, rig: str, pin: tuple[float, float], get) -> str:  # noqa: ANN001
+        cells = [f"{get(k, 'ratio'):.3f}" for k in keys] + [f"{get(k, 'slid_m'):.2f}" for k in keys]
+        cells += [f"{get(k, 'leg_deg'):.1f}" for k in ("lock", "model lock")]
+        pins = " | " if pin is None else f"{pin[0]:.2f} | {pin[1]:.2f}"
+        return f"| {label} | {rig} | {pins} | " + " | ".join(cells) + " |"
+
+    for r in rows:
+        lines.append(line(r["clip"], r["rig"], (r["pinned"], r["model pinned"]), lambda k, m, r=r: r[k][m]))
+    for rig in dict.fromkeys(r["rig"] for r in rows):
+        sel = [r for r in rows if r["rig"] == rig]
+        lines.append(line(f"**mean of {len(sel)}**", rig, None, lambda k, m, s=sel: np.mean([r[k][m] for r in s])))
+        lines.append(line("**worst clip**", rig, None, lambda k, m, s=sel: np.max([r[k][m] for r in s])))
+    return "\n".join(lines)
+
+
+def measure_generated(n: int, *, frames: int = 160, steps: int | None = None) -> list[dict[str, object]]:
+    """``measure_clip`` rows of ``n`` generated motions on the Mixamo-like rig and on the SMPL-22 rig."""
+    motions = generated_motions(n, frames=frames, steps=steps)
+    rows = []
+    mixamo = mixamo_rig(target_rest(), name="MixamoGen")
+    smpl, smpl_map = smpl_rig()
+    for rig, obj, mapping in (("mixamo", mixamo, None), ("smpl22", smpl, smpl_map)):
+        names = None if mapping is None else [mapping[j] for j in pm.JOINT_NAMES]
+        for name, joints, contacts in motions:
+            row = measure_clip(obj, joints, name, contacts=contacts, names=names, mapping=mapping)
+            rows.append({"rig": rig, "input": "generated", **row})
+            for act in list(bpy.data.actions):
+                bpy.data.actions.remove(act)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cmu", type=int, default=8, help="CMU walking clips to add when the corpus exists")
     parser.add_argument("--slide", type=float, default=1.3, help="root speed-up of the sliding inputs")
+    parser.add_argument("--generated", type=int, default=0, help="also N motions of the default model (cached)")
+    parser.add_argument("--frames", type=int, default=160, help="length of the generated motions")
+    parser.add_argument("--steps", type=int, default=None, help="diffusion steps (default: the model's)")
+    parser.add_argument("--no-fixtures", action="store_true", help="only the generated motions")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    obj = mixamo_rig(target_rest())
     rows = []
-    for name, joints in clips(args.cmu).items():
-        for kind, motion in (("as is", joints), ("sliding", sliding(joints, args.slide))):
-            rows.append({"input": kind, **measure_clip(obj, motion, name)})
-            for act in list(bpy.data.actions):  # keep the file small: one clip's actions at a time
-                bpy.data.actions.remove(act)
-    print(f"Target: Mixamo names, proportions {', '.join(f'{f:g}' for f in PROPORTIONS.values())} "
-          f"(thighs, shins, feet, spine, arms); root scale = leg length ratio; sliding = root x{args.slide:g}")
-    print(_table(rows))
+    if not args.no_fixtures:
+        obj = mixamo_rig(target_rest())
+        for name, joints in clips(args.cmu).items():
+            for kind, motion in (("as is", joints), ("sliding", sliding(joints, args.slide))):
+                rows.append({"input": kind, **measure_clip(obj, motion, name)})
+                for act in list(bpy.data.actions):  # keep the file small: one clip's actions at a time
+                    bpy.data.actions.remove(act)
+        print(f"Target: Mixamo names, proportions {', '.join(f'{f:g}' for f in PROPORTIONS.values())} "
+              f"(thighs, shins, feet, spine, arms); root scale = leg length ratio; sliding = root x{args.slide:g}")
+        print(_table(rows))
+    if args.generated:
+        gen = measure_generated(args.generated, frames=args.frames, steps=args.steps)
+        print(f"\nGenerated: {args.generated} motions of the default model, {args.frames} frames, "
+              f"seeds 0..{args.generated - 1}; lock = contacts of the motion, model lock = the model's own")
+        print(_generated_table(gen))
+        rows += gen
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
     return 0

@@ -77,7 +77,8 @@ def retarget_motion(
     ``mapping=None`` uses the best-matching preset. Bones between mapped ones stay
     unposed. ``foot_lock`` holds the feet still where they are in contact: ``contacts`` ((S, T, 4) or
     (T, 4) bool, [L ankle, L toe, R ankle, R toe], e.g. the model's ``retarget_math.contacts_from_features``;
-    or (..., 2): the ankles) says where, else ``retarget_math.foot_contacts`` finds them in the motion.
+    or (..., 2): the ankles; kept where that joint is low, ``retarget_math.grounded``) says where, else
+    ``retarget_math.foot_contacts`` finds them in the motion.
     On any error the scene is left as it was.
     """
     if mapping is None:
@@ -101,6 +102,7 @@ def retarget_motion(
         if contacts.shape[:2] != joints.shape[:2] or contacts.shape[2:] not in ((2,), (4,)):
             raise ValueError(f"contacts: expected ({joints.shape[0]}, {joints.shape[1]}, 4) flags [L ankle, L toe, "
                              f"R ankle, R toe] or (..., 2) ankles, got {contacts.shape}")  # fmt: skip
+        contacts = rm.grounded(contacts, joints)  # the model's labels also flag slow feet in the air
     lin = matrix_world[:3, :3]
     floor = (lin.T @ np.array([0.0, 0.0, 1.0]), np.linalg.solve(lin, [0.0, 0.0, 1.0]))  # world Z, in armature space
     positions = rm.retarget_positions(motion, rest, root_scale=1.0, contacts=contacts, floor=floor)

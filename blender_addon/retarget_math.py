@@ -20,7 +20,7 @@ from . import posemath as pm
 
 __all__ = [
     "PRESETS", "match_preset", "check_mapping", "leg_length", "to_target_proportions", "foot_contacts",
-    "contacts_from_features", "lock_feet", "retarget_positions", "onto_floor",
+    "contacts_from_features", "grounded", "lock_feet", "retarget_positions", "onto_floor",
 ]  # fmt: skip
 
 _MIXAMO = (
@@ -158,6 +158,17 @@ def contacts_from_features(features: np.ndarray, frames: int | None = None, *, t
     return out[..., :frames, :] if frames is not None else out
 
 
+def grounded(contacts: np.ndarray, joints_y: np.ndarray, *, height: float = CONTACT_HEIGHT_M) -> np.ndarray:
+    """``contacts`` (..., T, 4) or (..., T, 2) kept only where that joint is within ``height`` m of its lowest.
+
+    HumanML3D's contact labels test speed only, so the model also flags slow feet in the air (70% of
+    the joint-frames of 20 generated walks are "in contact", 37% once low); pinning those cost legs 10°.
+    """
+    c = np.asarray(contacts, dtype=bool)
+    low = foot_contacts(joints_y, speed=np.inf, height=height, toes=c.shape[-1] == 4)
+    return c & low
+
+
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Inclusive (start, end) of each run of True."""
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
@@ -174,17 +185,19 @@ def _filled(mask: np.ndarray, gap: int) -> np.ndarray:
     return out
 
 
-def _foot_offsets(src: np.ndarray, ankle_c: np.ndarray, toe_c: np.ndarray, floor_h: np.ndarray,
-                  height: np.ndarray, lift: np.ndarray) -> np.ndarray:  # fmt: skip
-    """(T, 3) translation of one foot (ankle and toe rigidly) that holds it still where it touches the floor.
+def _foot_offsets(src: np.ndarray, ankle_c: np.ndarray, toe_c: np.ndarray, height: np.ndarray,
+                  lift: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(T, 3) horizontal translation of one foot (ankle and toe rigidly) that holds it still where it touches.
 
-    ``src`` (T, 2, 3): the ankle and toe; ``ankle_c``, ``toe_c`` (T,): their contacts; ``floor_h`` (2,) their
-    heights standing (the rest's). During a contact run the touching joint (the ankle while it is down,
+    ``src`` (T, 2, 3): the ankle and toe; ``ankle_c``, ``toe_c`` (T,): their contacts; ``height``, ``lift``: the
+    up direction (``onto_floor``). During a contact run the touching joint (the ankle while it is down,
     else the toe: heel strike, then roll onto the toe) keeps one horizontal position, handing over
     where the other joint is at that moment so nothing jumps; the run's offsets are centred (mean
-    zero) to stretch the leg least, and the run is lowered or raised once onto the floor. Between
-    runs the offset is eased from one to the next over the whole swing, so the foot catches up in
-    the air: the old lock released it over 3 frames while still low, a burst that GMD counts as skating.
+    zero) to stretch the leg least. Between runs the offset is eased from one to the next over the
+    whole swing, so the foot catches up in the air: the old lock released it over 3 frames while still
+    low, a burst that GMD counts as skating. Heights stay the motion's: contacts are within 5 cm of the
+    floor already, and pulling nearly straight generated stance legs lower stretched them out of reach
+    (more sliding and leg error on ``benchmarks/foot_lock.py --generated 20``).
     """
     n = len(src)
     offsets = np.zeros((n, 3))
@@ -205,8 +218,7 @@ def _foot_offsets(src: np.ndarray, ankle_c: np.ndarray, toe_c: np.ndarray, floor
                 anchor = horiz(src[a + i - 1, k[i]]) + g[i - 1]
             g[i] = anchor - horiz(pinned[i])
         g -= g.mean(axis=0)
-        up = float(np.median(floor_h[k] - pinned @ height))  # onto the floor, once per run
-        offsets[a : b + 1] = g + up * lift
+        offsets[a : b + 1] = g
     for (_, b), (a, _) in zip(runs[:-1], runs[1:], strict=True):
         t = (np.arange(b + 1, a) - b) / (a - b)
         s = (3 * t**2 - 2 * t**3)[:, None]  # smoothstep: no speed step at either end
@@ -240,7 +252,7 @@ def lock_feet(positions: np.ndarray, contacts: np.ndarray, rest: pm.RestPose, *,
     ``positions`` (T, 22, 3) in the target's proportions (armature space). ``contacts`` (T, 4):
     [L ankle, L toe, R ankle, R toe] (the model's own, or ``foot_contacts(..., toes=True)``), or (T, 2):
     the ankles only. Gaps of up to ``gap`` frames inside a contact are closed. ``floor`` = (height,
-    lift) as ``onto_floor``'s puts each contact on the rest's floor (default: armature Y up). The foot
+    lift) as ``onto_floor``'s says which way is up (default: armature Y); feet are held horizontally. The foot
     moves rigidly with its ankle (its rotation is the motion's); hips and everything above stay as they
     are; thigh and shin keep their rest lengths and the knee stays in the leg's current bend plane.
     """
@@ -253,12 +265,11 @@ def lock_feet(positions: np.ndarray, contacts: np.ndarray, rest: pm.RestPose, *,
     r = rest.heads
     for side, (hip, knee, ankle, toe) in enumerate(_LEGS):
         ac, tc = _filled(c[:, 2 * side], gap), _filled(c[:, 2 * side + 1], gap)
-        floor_h = r[[ankle, toe]] @ height
-        shift = _foot_offsets(p[:, [ankle, toe]], ac, tc, floor_h, height, lift)
+        la, lb = np.linalg.norm(r[knee] - r[hip]), np.linalg.norm(r[ankle] - r[knee])
+        shift = _foot_offsets(p[:, [ankle, toe]], ac, tc, height, lift)
         moved = np.abs(shift).max(axis=-1) > 0
         if not moved.any():
             continue
-        la, lb = np.linalg.norm(r[knee] - r[hip]), np.linalg.norm(r[ankle] - r[knee])
         new_knee, new_ankle = _two_bone_ik(p[moved], p[moved, ankle] + shift[moved], hip, knee, ankle, la, lb)
         p[moved, toe] += new_ankle - p[moved, ankle]
         p[moved, knee], p[moved, ankle] = new_knee, new_ankle
