@@ -3,8 +3,9 @@
 The target keeps its own proportions: the motion's bone directions (the rotations
 ``posemath.solve_rotations`` finds against the target's rest) are applied to the
 target's bone offsets, and the root path is scaled by the ratio of leg lengths. Where a
-foot is in contact (slow and near its lowest height), its ankle is pinned and the leg is
-re-solved with two-bone IK, so the longer or shorter legs do not slide. The result is
+foot is in contact (the model's contact labels, or slow and near its lowest height), the
+touching joint (ankle, then toe) is held still, the foot catches up during the swing, and the
+leg is re-solved with two-bone IK, so the longer or shorter legs do not slide. The result is
 joint positions in the target's proportions, keyed by the same solver as the SMPL rig.
 
 Bone-name presets map SMPL joints to Mixamo and Rigify (metarig) bones.
@@ -196,8 +197,10 @@ def _foot_offsets(src: np.ndarray, ankle_c: np.ndarray, toe_c: np.ndarray, heigh
     zero) to stretch the leg least. Between runs the offset is eased from one to the next over the
     whole swing, so the foot catches up in the air: the old lock released it over 3 frames while still
     low, a burst that GMD counts as skating. Heights stay the motion's: contacts are within 5 cm of the
-    floor already, and pulling nearly straight generated stance legs lower stretched them out of reach
-    (more sliding and leg error on ``benchmarks/foot_lock.py --generated 20``).
+    floor already, and pulling nearly straight generated stance legs lower (onto the rest's floor)
+    stretched them out of reach; holding the ankle's height too (its median over the hold) carried the
+    rolling foot and the swing lower. Both slid more, with more leg error, on ``benchmarks/foot_lock.py
+    --generated 20`` (skating 0.042-0.07 against 0.031 for this, Mixamo-like rig).
     """
     n = len(src)
     offsets = np.zeros((n, 3))

@@ -84,7 +84,8 @@ def test_foot_lock_pins_ankles_in_contact(bpy_scene):
                 seg = got[a : b + 1, ankle]
                 stretched = np.abs(np.linalg.norm(seg - got[a : b + 1, hip], axis=-1) - leg) < 1e-5
                 held = seg[~stretched] if lock and (~stretched).any() else seg  # where the pin is reached
-                off = np.linalg.norm(seg - np.median(held, 0), axis=-1)
+                # held horizontally (Y up here); heights stay the motion's (retarget_math._foot_offsets says why)
+                off = np.linalg.norm((seg - np.median(held, 0))[:, [0, 2]], axis=-1)
                 spreads[lock] = max(spreads[lock], off.max())
                 if lock:  # pinned, or the leg is fully stretched toward the pin
                     assert np.all((off < 1e-4) | stretched)
