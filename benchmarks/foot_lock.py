@@ -1,6 +1,6 @@
 """Foot skating before and after retargeting with the add-on's foot lock, measured on Blender's evaluated pose.
 
-    .venv/bin/python benchmarks/foot_lock.py [--cmu 8] [--slide 1.3] [--json out.json]
+    .venv/bin/python benchmarks/foot_lock.py [--cmu 8] [--slide 1.3] [--generated 20] [--json out.json]
 
 Target: a Mixamo-named armature ("mixamorig:Hips", ...; built in centimetres, object scale 0.01)
 whose proportions differ from SMPL's template: thighs x1.25, shins x1.15, feet x1.1, spine x0.9,
@@ -23,6 +23,16 @@ where SMPL's do) on:
 the retargeted joints being the mapped bones' heads of Blender's evaluated pose (``frame_set`` per
 frame), mapped back to Y-up metres relative to the armature object. Also the slid distance while
 skating (m, summed over the clip) and the share of frames the lock pinned (either foot).
+
+``--generated N`` adds N motions of the embedded default model (``MDDPipeline.from_pretrained()``:
+``PROMPTS``, walks, runs and turns, seed = index, ``--frames`` long, the model's default 100 steps;
+cached as ``.npy`` in ``outputs/foot_lock_generated``), retargeted onto the Mixamo-like rig and onto
+the add-on's SMPL-22 rig (template proportions: the lock against the generated motion's own skating).
+Each gets a third retarget, ``model lock``, with the model's predicted contacts (the features' last
+four columns). For each lock, ``leg °`` is the mean angle between its thighs and shins and those
+without the lock (which follow the motion's directions exactly): the leg error the lock costs.
+
+    .venv/bin/python benchmarks/foot_lock.py --cmu 8 --generated 20 --json outputs/foot_lock.json
 """
 
 from __future__ import annotations
@@ -281,7 +291,15 @@ def _generated_table(rows: list[dict[str, object]]) -> str:
     for rig in dict.fromkeys(r["rig"] for r in rows):
         sel = [r for r in rows if r["rig"] == rig]
         lines.append(line(f"**mean of {len(sel)}**", rig, None, lambda k, m, s=sel: np.mean([r[k][m] for r in s])))
-        lines.append(line("**worst clip**", rig, None, lambda k, m, s=sel: np.max([r[k][m] for r in s])))
+        lines.append(line("**worst clip** (per column)", rig, None, lambda k, m, s=sel: np.max([r[k][m] for r in s])))
+    for rig in dict.fromkeys(r["rig"] for r in rows):  # the lock against no lock, clip by clip
+        sel = [r for r in rows if r["rig"] == rig]
+        for key in ("lock", "model lock"):
+            delta, clip = max((r[key]["ratio"] - r["no lock"]["ratio"], r["clip"]) for r in sel)
+            worse = sum(r[key]["ratio"] > r["no lock"]["ratio"] for r in sel)
+            jump = max(r[key]["hip_jump_m"] for r in sel)
+            lines.append(f"\n{rig}, {key}: skating above no lock on {worse} of {len(sel)} clips (largest: "
+                         f"{delta:+.3f}, {clip!r}); hips moved by the lock at most {jump * 1000:.2f} mm per frame")
     return "\n".join(lines)
 
 
