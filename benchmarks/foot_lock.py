@@ -42,6 +42,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -280,7 +281,7 @@ def _generated_table(rows: list[dict[str, object]]) -> str:
             "| --- | --- |" + " ---: |" * 12)  # fmt: skip
     lines = [head]
 
-    def line(label: str, rig: str, pin: tuple[float, float], get) -> str:  # noqa: ANN001
+    def line(label: str, rig: str, pin: tuple[float, float] | None, get: Callable[[str, str], float]) -> str:
         cells = [f"{get(k, 'ratio'):.3f}" for k in keys] + [f"{get(k, 'slid_m'):.2f}" for k in keys]
         cells += [f"{get(k, 'leg_deg'):.1f}" for k in ("lock", "model lock")]
         pins = " | " if pin is None else f"{pin[0]:.2f} | {pin[1]:.2f}"
