@@ -198,9 +198,11 @@ def _foot_offsets(src: np.ndarray, ankle_c: np.ndarray, toe_c: np.ndarray, heigh
     whole swing, so the foot catches up in the air: the old lock released it over 3 frames while still
     low, a burst that GMD counts as skating. Heights stay the motion's: contacts are within 5 cm of the
     floor already, and pulling nearly straight generated stance legs lower (onto the rest's floor)
-    stretched them out of reach; holding the ankle's height too (its median over the hold) carried the
-    rolling foot and the swing lower. Both slid more, with more leg error, on ``benchmarks/foot_lock.py
-    --generated 20`` (skating 0.042-0.07 against 0.031 for this, Mixamo-like rig).
+    stretched them out of reach; holding the ankle's height too (at its median, first or highest over
+    the hold) carried the rolling foot and the swing lower. On ``benchmarks/foot_lock.py --generated 20``
+    (Mixamo-like rig) those gave skating 0.060 with 17° of leg error (onto the floor), 0.033 and 7.6°
+    (onto it within the leg's reach), 0.036-0.059 and 5.3-6.0° (ankle height held), against 0.031 and
+    4.7° for this.
     """
     n = len(src)
     offsets = np.zeros((n, 3))
