@@ -142,3 +142,19 @@ def test_lock_feet_hands_over_from_heel_to_toe_and_catches_up_in_the_air():
     assert np.abs(out[:, pm.R_ANKLE] - p[:, pm.R_ANKLE]).max() == 0  # no contact: untouched
     lengths = pm.bone_lengths(out)
     assert np.abs(lengths - pm.bone_lengths(p)).max() < 1e-9
+
+
+def test_contacts_from_features_reads_the_last_four_columns():
+    from mdd_core.representation import joints_to_features
+
+    walk = fixture_motion("01_walk_turn")
+    features = joints_to_features(walk)  # (T - 1, 263): the last row is missing
+    got = rm.contacts_from_features(features, len(walk))
+    assert got.shape == (len(walk), 4) and got.dtype == bool
+    assert np.array_equal(got[:-1], features[:, -4:] > 0.5) and np.array_equal(got[-1], got[-2])
+    # HumanML3D's labels (speed only) agree with the add-on's own test wherever the foot is low
+    mine = rm.foot_contacts(walk, toes=True)[:-1]
+    low = rm.foot_contacts(walk, toes=True, speed=np.inf)[:-1]
+    assert (got[:-1] & low == mine).mean() > 0.9
+    generated = np.concatenate([features, features[-1:]])  # a generated clip: T rows, continuous values
+    assert np.array_equal(rm.contacts_from_features(generated * 0.8, len(walk))[:-1], features[:, -4:] * 0.8 > 0.5)
