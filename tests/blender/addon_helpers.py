@@ -160,7 +160,8 @@ def scene_snapshot(scene) -> dict:
         "actions": sorted(a.name for a in bpy.data.actions),
         "target": obj.name if obj is not None else None,
         "action": ad.action.name if ad is not None and ad.action is not None else None,
-        "slot": ad.action_slot.identifier if ad is not None and ad.action_slot is not None else None,
+        # action slots are 4.4+ (layered actions); 4.2 has none
+        "slot": getattr(getattr(ad, "action_slot", None), "identifier", None),
         "tracks": [(t.name, t.mute, [(st.name, st.action.name) for st in t.strips]) for t in ad.nla_tracks]
         if ad is not None else None,
         "modes": [pb.rotation_mode for pb in obj.pose.bones] if obj is not None and obj.pose else None,

@@ -52,7 +52,8 @@ def _user_rig(scene):
     """An SMPL-22 rig with the user's own action (not the add-on's), the panel's target."""
     obj = build_rig(scene, name="Actor")
     own = bpy.data.actions.new("my hand-made take")
-    own.slots.new(id_type="OBJECT", name=obj.name)  # a slot named after the object (BLENDER.md §4)
+    if hasattr(own, "slots"):  # layered actions (4.4+): a slot named after the object (BLENDER.md §4)
+        own.slots.new(id_type="OBJECT", name=obj.name)
     own.use_fake_user = True
     obj.animation_data_create().action = own
     scene.mdd.target = obj
