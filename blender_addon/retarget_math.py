@@ -62,9 +62,21 @@ def match_preset(bone_names: Iterable[str], preset: str = "AUTO") -> tuple[str, 
             prefixes |= {n[: -len("Hips")] for n in names if n.endswith("Hips")}
         for prefix in prefixes:
             found = {j: prefix + b for j, b in table.items() if prefix + b in names}
+            if key == "RIGIFY" and "head" not in found:
+                found.update(_rigify_short_neck(names))
             if len(found) > len(best[1]):
                 best = (key, found)
     return best
+
+
+def _rigify_short_neck(names: set[str]) -> dict[str, str]:
+    """A metarig with a one-bone neck ends its spine at spine.005 (no spine.006): that last bone is the head.
+
+    So it is in an orange-juice-games male base mesh (CC0, tests/data/characters): spine.004 neck, spine.005 head.
+    """
+    chain = [f"spine.{i:03d}" for i in range(1, 10)]
+    last = max((i for i, b in enumerate(chain) if b in names), default=-1)
+    return {"head": chain[last]} if last == 4 and "spine.004" in names else {}
 
 
 def check_mapping(mapping: Mapping[str, str], parents: Mapping[str, str | None]) -> None:

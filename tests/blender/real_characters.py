@@ -1,0 +1,75 @@
+"""Characters made by other people, as Blender's own importers leave them (tests/data/characters/LICENSE.md).
+
+The character files are not in the repository (see LICENSE.md there for why and where each
+comes from); ``folder()`` looks for them in ``$MDD_CHARACTERS`` (a folder), else in
+``tests/data/characters``. Tests skip when a file is missing.
+
+Each entry: the file, the importer (Blender's, at its defaults), the preset ``guess_mapping``
+is expected to find and what is known of the rig.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+DEFAULT_FOLDER = HERE.parent / "data" / "characters"
+
+
+@dataclass(frozen=True)
+class Character:
+    key: str
+    file: str
+    sha256: str
+    preset: str  # what guess_mapping finds ("NONE": the rig cannot be mapped onto SMPL-22)
+    note: str
+
+
+CHARACTERS: tuple[Character, ...] = (
+    Character(
+        "male_base_mesh", "male_base_mesh.glb",
+        "206cb651484baf9aaa29a030a38feecbe29575c3e1cbd820a58fa343c2ae14c4",
+        "RIGIFY",
+        "orange-juice-games' CC0 base mesh: a Rigify metarig with a one-bone neck (no spine.006), "
+        "A-pose, facing +X, armature origin at the pelvis",
+    ),
+)  # fmt: skip
+
+
+def folder() -> Path:
+    """Where the character files are: ``$MDD_CHARACTERS`` if set, else ``tests/data/characters``."""
+    env = os.environ.get("MDD_CHARACTERS")
+    return Path(env) if env else DEFAULT_FOLDER
+
+
+def path_of(c: Character) -> Path | None:
+    """The file of ``c``, or None when it is not there."""
+    p = folder() / c.file
+    return p if p.is_file() else None
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def import_character(path: Path):
+    """Import ``path`` with Blender's importer at its defaults into the current scene; the one armature added."""
+    import bpy
+
+    before = {o.name for o in bpy.data.objects}
+    suffix = Path(path).suffix.lower()
+    if suffix in (".glb", ".gltf"):
+        bpy.ops.import_scene.gltf(filepath=str(path))
+    elif suffix == ".fbx":
+        bpy.ops.import_scene.fbx(filepath=str(path))
+    else:
+        raise ValueError(f"{path}: no importer for {suffix}")
+    added = [o for o in bpy.data.objects if o.name not in before]
+    arms = [o for o in added if o.type == "ARMATURE"]
+    assert len(arms) == 1, [o.name for o in added]
+    bpy.context.view_layer.update()
+    return arms[0]
+

@@ -1,0 +1,78 @@
+"""Retargeting onto characters made by other people (tests/data/characters/LICENSE.md), imported at defaults.
+
+The files are not committed (see LICENSE.md); each test skips when its file is missing. Run with
+``MDD_CHARACTERS=<folder holding them>`` or with them copied into ``tests/data/characters``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+pytestmark = pytest.mark.blender
+
+import imported_rigs as ir  # noqa: E402
+import real_characters as rc  # noqa: E402
+from addon_helpers import fixture_motion  # noqa: E402
+
+from blender_addon import posemath as pm  # noqa: E402
+from blender_addon import retarget  # noqa: E402
+
+BY_KEY = {c.key: c for c in rc.CHARACTERS}
+
+
+def _load(key: str):
+    c = BY_KEY[key]
+    path = rc.path_of(c)
+    if path is None:
+        pytest.skip(f"{c.file} not in {rc.folder()} (tests/data/characters/LICENSE.md says where it comes from)")
+    assert rc.sha256(path) == c.sha256, f"{path}: not the file LICENSE.md lists"
+    return rc.import_character(path)
+
+
+def _retarget(obj, motion: str) -> tuple[str, dict]:
+    preset, mapping = retarget.guess_mapping(obj)
+    assert len(mapping) == 22, (preset, sorted(set(pm.JOINT_NAMES) - set(mapping)))
+    joints = fixture_motion(motion)
+    keyed = retarget.retarget_motion(obj, joints, name=motion, foot_lock=False)
+    names = [mapping[j] for j in pm.JOINT_NAMES]
+    scale = keyed.actions[0]["mdd_root_scale"]
+    return preset, ir.measure(obj, names, joints, ir.world_rest_heads(obj, names), scale)
+
+
+def test_male_base_mesh_maps_by_name(bpy_scene):
+    """A Rigify-named metarig whose neck is one bone: spine.005 is its head (no spine.006)."""
+    obj = _load("male_base_mesh")
+    preset, mapping = retarget.guess_mapping(obj)
+    assert preset == "RIGIFY" and len(mapping) == 22
+    assert mapping["neck"] == "spine.004" and mapping["head"] == "spine.005" and mapping["pelvis"] == "spine"
+    assert "spine.006" not in obj.data.bones
+
+
+@pytest.mark.parametrize("motion", ["upstream_012314", "01_walk_turn"])
+def test_male_base_mesh_follows_the_motion_upright_on_the_floor(bpy_scene, motion):
+    """Bone directions as the source's, upright, feet on the floor; positions differ by its own proportions."""
+    obj = _load("male_base_mesh")
+    _, m = _retarget(obj, motion)
+    assert m["dir_max_deg"] < 0.05 and m["spine_dir_deg"] < 0.05
+    assert abs(m["lowest_foot_vs_rest_mm"]) < 0.5
+    # measured 131 mm mean / 395 mm max (upstream_012314) and 76 / 131 mm (01_walk_turn): its arms, neck and
+    # hips are not SMPL's (benchmarks/real_characters.py); the bound only catches a pose gone wrong
+    assert m["pos_mean_mm"] < 200 and m["pos_max_mm"] < 500
+
+
+def test_male_base_mesh_skin_moves_with_the_rig(bpy_scene):
+    """The imported mesh is skinned to the keyed bones: its evaluated vertices follow the walk."""
+    obj = _load("male_base_mesh")
+    _retarget(obj, "01_walk_turn")
+    body = [o for o in bpy.data.objects if o.type == "MESH" and o.parent == obj][0]
+    centres = []
+    for f in (1, 80, 160):
+        bpy.context.scene.frame_set(f)
+        ev = body.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        me = ev.to_mesh()
+        co = np.array([ev.matrix_world @ v.co for v in me.vertices])
+        ev.to_mesh_clear()
+        centres.append(co.mean(axis=0))
+    assert np.linalg.norm(centres[2][:2] - centres[0][:2]) > 0.5  # the walk carries the body along
