@@ -1,0 +1,178 @@
+"""Retargeting onto characters made by other people: figures per character and the README's pictures.
+
+    MDD_CHARACTERS=<folder> .venv/bin/python benchmarks/real_characters.py [--render] [--json out.json]
+
+The characters of ``tests/blender/real_characters.py`` (sources, licences and SHA-256 in
+``tests/data/characters/LICENSE.md``; the files are looked for in ``$MDD_CHARACTERS``, else in
+``tests/data/characters``), each imported with Blender's importer at its defaults, mapped by
+``retarget.guess_mapping`` and keyed with ``retarget.retarget_motion`` (foot lock off) from:
+
+* ``upstream_012314``: real HumanML3D joints (``tests/fixtures/humanml3d_repr``, 170 frames);
+* ``01_walk_turn``: the fixtures' walk (template bone lengths, 160 frames).
+
+Measured on Blender's evaluated pose (``frame_set`` per frame; ``tests/blender/imported_rigs.measure``):
+per-joint world position error of the mapped bones' heads against the source joints placed as the
+add-on places them (object transform, leg-length scale), divided by that scale, in mm (mean, max);
+the angle between each driven segment and the source's (max, degrees); the pelvis-spine segment's
+(upright); the lowest foot joint over the clip against the rest's (mm; feet on the floor).
+
+``--render`` writes ``assets/previews/characters_<key>.png``: five poses of ``upstream_012314``
+side by side, Workbench engine, orthographic camera following the pelvis at a three-quarter view.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests" / "blender"))
+
+import bpy  # noqa: E402
+import imported_rigs as ir  # noqa: E402
+import real_characters as rc  # noqa: E402
+from addon_helpers import fixture_motion  # noqa: E402
+
+from blender_addon import posemath as pm  # noqa: E402
+from blender_addon import retarget  # noqa: E402
+from blender_addon.render import check_egl  # noqa: E402
+
+MOTIONS = ("upstream_012314", "01_walk_turn")
+RENDER_MOTION = "upstream_012314"
+PANEL = (300, 400)  # width, height of one pose
+POSES = 5
+
+
+def measure(c: rc.Character, motion: str) -> dict:
+    """Import ``c`` into an empty scene, retarget ``motion``, measure; the armature stays in the scene."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = rc.import_character(rc.path_of(c))
+    preset, mapping = retarget.guess_mapping(obj)
+    joints = fixture_motion(motion)
+    t0 = time.perf_counter()
+    keyed = retarget.retarget_motion(obj, joints, name=motion, foot_lock=False)
+    keying_s = time.perf_counter() - t0
+    names = [mapping[j] for j in pm.JOINT_NAMES]
+    scale = float(keyed.actions[0]["mdd_root_scale"])
+    m = ir.measure(obj, names, joints, ir.world_rest_heads(obj, names), scale)
+    return {"character": c.key, "preset": preset, "motion": motion, "frames": len(joints), "leg_scale": scale,
+            "retarget_s": keying_s, **m, "_obj": obj, "_names": names}  # fmt: skip
+
+
+def _look_at(cam, target: np.ndarray, direction: np.ndarray, distance: float) -> None:
+    from mathutils import Vector
+
+    d = Vector(direction.tolist()).normalized()
+    cam.location = Vector(target.tolist()) + d * distance
+    cam.rotation_euler = (-d).to_track_quat("-Z", "Y").to_euler()
+
+
+def render(row: dict, out: Path) -> Path:
+    """Five poses of the keyed motion on the character, side by side, one PNG."""
+    from PIL import Image, ImageDraw
+
+    check_egl()
+    obj, names = row["_obj"], row["_names"]
+    sc = bpy.context.scene
+    sc.render.engine = "BLENDER_WORKBENCH"
+    sc.render.resolution_x, sc.render.resolution_y = PANEL
+    sc.render.resolution_percentage = 100
+    sc.render.image_settings.file_format = "PNG"
+    sc.render.image_settings.color_mode = "RGB"
+    sc.view_settings.view_transform = "Standard"
+    sc.display.shading.light = "STUDIO"
+    sc.display.shading.color_type = "OBJECT"
+    sc.display.shading.show_shadows = True
+    sc.display.light_direction = (0.4, 0.3, 0.85)
+    world = bpy.data.worlds.new("bg")
+    world.color = (0.93, 0.93, 0.93)
+    sc.world = world
+    for o in bpy.data.objects:
+        if o.type == "MESH":
+            o.color = (0.86, 0.62, 0.45, 1.0)
+    sc.display.shading.background_type = "VIEWPORT"
+    sc.display.shading.background_color = (0.95, 0.95, 0.95)
+    rest = ir.world_rest_heads(obj, names)
+    left = rest[pm.L_HIP] - rest[pm.R_HIP]
+    forward = np.cross(left, [0.0, 0.0, 1.0])
+    forward /= np.linalg.norm(forward)
+    side = np.cross([0.0, 0.0, 1.0], forward)
+    floor_z = float(rest[[pm.L_FOOT, pm.R_FOOT, pm.L_ANKLE, pm.R_ANKLE], 2].min()) - 0.03
+    height = float(rest[pm.HEAD, 2] - floor_z) + 0.25
+    me = bpy.data.meshes.new("floor")
+    me.from_pydata([(-50, -50, floor_z), (50, -50, floor_z), (50, 50, floor_z), (-50, 50, floor_z)], [], [(0, 1, 2, 3)])
+    floor = bpy.data.objects.new("floor", me)
+    floor.color = (0.75, 0.77, 0.8, 1.0)
+    sc.collection.objects.link(floor)
+    cam_data = bpy.data.cameras.new("cam")
+    cam_data.type = "ORTHO"
+    cam_data.ortho_scale = height * 1.3
+    cam_data.clip_end = 200.0
+    cam = bpy.data.objects.new("cam", cam_data)
+    sc.collection.objects.link(cam)
+    sc.camera = cam
+    frames = np.linspace(1, row["frames"], POSES + 2)[1:-1].round().astype(int)
+    view = forward * math.cos(math.radians(35)) + side * math.sin(math.radians(35)) + np.array([0, 0, 0.25])
+    panels = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, f in enumerate(frames):
+            sc.frame_set(int(f))
+            pelvis = ir.evaluated_heads(obj, [names[pm.PELVIS]], [int(f)])[0, 0]
+            target = np.array([pelvis[0], pelvis[1], floor_z + height * 0.45])
+            _look_at(cam, target, view, 10.0)
+            sc.render.filepath = str(Path(tmp) / f"{i}.png")
+            bpy.ops.render.render(write_still=True)
+            panels.append(Image.open(sc.render.filepath).convert("RGB"))
+    sheet = Image.new("RGB", (PANEL[0] * len(panels), PANEL[1] + 22), (255, 255, 255))
+    draw = ImageDraw.Draw(sheet)
+    for i, (p, f) in enumerate(zip(panels, frames, strict=True)):
+        sheet.paste(p, (i * PANEL[0], 22))
+        draw.text((i * PANEL[0] + 6, 5), f"frame {f}", fill=(40, 40, 40))
+    draw.text((6 + PANEL[0] * (len(panels) - 1) + 70, 5), row["character"], fill=(40, 40, 40))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(out, optimize=True)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--render", action="store_true", help="write assets/previews/characters_<key>.png")
+    parser.add_argument("--out", type=Path, default=ROOT / "assets" / "previews")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args(argv)
+    rows = []
+    print(f"characters from {rc.folder()}")
+    print("| character | preset | motion | frames | leg scale | pos mean mm | pos max mm | segment max ° "
+          "| pelvis-spine max ° | lowest foot vs rest mm | retarget s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for c in rc.CHARACTERS:
+        path = rc.path_of(c)
+        if path is None:
+            print(f"| {c.key} | (file missing: {c.file}) |")
+            continue
+        if rc.sha256(path) != c.sha256:
+            raise SystemExit(f"{path}: SHA-256 differs from tests/data/characters/LICENSE.md")
+        for motion in MOTIONS:
+            row = measure(c, motion)
+            print(f"| {c.key} | {row['preset']} | {motion} | {row['frames']} | {row['leg_scale']:.3f} "
+                  f"| {row['pos_mean_mm']:.1f} | {row['pos_max_mm']:.1f} | {row['dir_max_deg']:.4f} "
+                  f"| {row['spine_dir_deg']:.4f} | {row['lowest_foot_vs_rest_mm']:+.3f} | {row['retarget_s']:.2f} |")
+            if args.render and motion == RENDER_MOTION:
+                png = render(row, args.out / f"characters_{c.key}.png")
+                print(f"wrote {png} ({png.stat().st_size // 1024} KB)", file=sys.stderr)
+            rows.append({k: v for k, v in row.items() if not k.startswith("_")})
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
