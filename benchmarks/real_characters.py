@@ -10,6 +10,9 @@ The characters of ``tests/blender/real_characters.py`` (sources, licences and SH
 * ``upstream_012314``: real HumanML3D joints (``tests/fixtures/humanml3d_repr``, 170 frames);
 * ``01_walk_turn``: the fixtures' walk (template bone lengths, 160 frames).
 
+A character whose rig lacks a bone for some SMPL joint (``Character.missing``) is imported and mapped, and
+the row is what the retarget says when it refuses it.
+
 Measured on Blender's evaluated pose (``frame_set`` per frame; ``tests/blender/imported_rigs.measure``):
 per-joint world position error of the mapped bones' heads against the source joints placed as the
 add-on places them (object transform, leg-length scale), divided by that scale, in mm (mean, max);
@@ -160,6 +163,17 @@ def main(argv: list[str] | None = None) -> int:
             continue
         if rc.sha256(path) != c.sha256:
             raise SystemExit(f"{path}: SHA-256 differs from tests/data/characters/LICENSE.md")
+        if c.missing:  # the rig has no bone for some joint: the add-on refuses it (what it says is the figure)
+            bpy.ops.wm.read_factory_settings(use_empty=True)
+            obj = rc.import_character(path)
+            preset, mapping = retarget.guess_mapping(obj)
+            try:
+                retarget.retarget_motion(obj, fixture_motion(MOTIONS[0]), name="refused")
+                raise SystemExit(f"{c.key}: expected the retarget to refuse it (missing {c.missing})")
+            except ValueError as exc:
+                print(f"| {c.key} | {preset} ({len(mapping)} of 22 joints) | refused: {exc} |")
+                rows.append({"character": c.key, "preset": preset, "mapped": len(mapping), "refused": str(exc)})
+            continue
         for motion in MOTIONS:
             row = measure(c, motion)
             print(f"| {c.key} | {row['preset']} | {motion} | {row['frames']} | {row['leg_scale']:.3f} "

@@ -117,6 +117,7 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
         name="Bone names", description="Which names to look for when filling the bone map",
         items=(("AUTO", "Auto", "The preset matching most bones"), ("MIXAMO", "Mixamo", "mixamorig:Hips, ..."),
                ("RIGIFY", "Rigify", "Rigify metarig names: spine, thigh.L, ..."),
+               ("UNREAL", "Unreal", "Unreal mannequin names: pelvis, spine_01, thigh_l (or thigh.l), ..."),
                ("RIGIFY_RIG", "Rigify rig", "A generated Rigify rig: keys on its FK controls, switches set to FK")),
         default="AUTO",
     )  # fmt: skip

@@ -7,7 +7,7 @@ foot is in contact (slow and near its lowest height), its ankle is pinned and th
 re-solved with two-bone IK, so the longer or shorter legs do not slide. The result is
 joint positions in the target's proportions, keyed by the same solver as the SMPL rig.
 
-Bone-name presets map SMPL joints to Mixamo and Rigify (metarig) bones.
+Bone-name presets map SMPL joints to Mixamo, Rigify (metarig) and Unreal-mannequin bones.
 """
 
 from __future__ import annotations
@@ -33,9 +33,16 @@ _RIGIFY = (
     "toe.L", "toe.R", "spine.004", "shoulder.L", "shoulder.R", "spine.006", "upper_arm.L", "upper_arm.R",
     "forearm.L", "forearm.R", "hand.L", "hand.R",
 )  # fmt: skip
+# Unreal Engine 4 mannequin names (also Quaternius' and MPFB's game-engine rigs); sides also as ".l", "_L", ".L".
+_UNREAL = (
+    "pelvis", "thigh_l", "thigh_r", "spine_01", "calf_l", "calf_r", "spine_02", "foot_l", "foot_r", "spine_03",
+    "ball_l", "ball_r", "neck_01", "clavicle_l", "clavicle_r", "head", "upperarm_l", "upperarm_r", "lowerarm_l",
+    "lowerarm_r", "hand_l", "hand_r",
+)  # fmt: skip
 PRESETS: dict[str, dict[str, str]] = {
     "MIXAMO": dict(zip(pm.JOINT_NAMES, _MIXAMO, strict=True)),
     "RIGIFY": dict(zip(pm.JOINT_NAMES, _RIGIFY, strict=True)),
+    "UNREAL": dict(zip(pm.JOINT_NAMES, _UNREAL, strict=True)),
 }
 # HumanML3D's contact test (REFERENCE §59): squared displacement per frame below 0.002 m², i.e. slower than
 # sqrt(0.002) m per frame = 0.89 m/s at 20 fps. Slower thresholds (0.25 m/s) miss the feet that skate
@@ -60,13 +67,25 @@ def match_preset(bone_names: Iterable[str], preset: str = "AUTO") -> tuple[str, 
         prefixes = {""}
         if key == "MIXAMO":  # "mixamorig:Hips", "mixamorig1:Hips", "Armature_Hips" ...
             prefixes |= {n[: -len("Hips")] for n in names if n.endswith("Hips")}
+        tables = [table]
+        if key == "UNREAL":
+            tables += [{j: _unreal_side(b, side) for j, b in table.items()} for side in (".l", "_L", ".L")]
         for prefix in prefixes:
-            found = {j: prefix + b for j, b in table.items() if prefix + b in names}
-            if key == "RIGIFY" and "head" not in found:
-                found.update(_rigify_short_neck(names))
-            if len(found) > len(best[1]):
-                best = (key, found)
+            for names_of in tables:
+                found = {j: prefix + b for j, b in names_of.items() if prefix + b in names}
+                if key == "RIGIFY" and "head" not in found:
+                    found.update(_rigify_short_neck(names))
+                if len(found) > len(best[1]):
+                    best = (key, found)
     return best
+
+
+def _unreal_side(bone: str, side: str) -> str:
+    """``thigh_l`` with the side written as ``side`` (".l", "_L", ".L"): ``thigh.l``; unsided names unchanged."""
+    if bone[-2:] in ("_l", "_r"):
+        letter = bone[-1] if side[1].islower() else bone[-1].upper()
+        return bone[:-2] + side[0] + letter
+    return bone
 
 
 def _rigify_short_neck(names: set[str]) -> dict[str, str]:

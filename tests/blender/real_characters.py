@@ -24,8 +24,9 @@ class Character:
     key: str
     file: str
     sha256: str
-    preset: str  # what guess_mapping finds ("NONE": the rig cannot be mapped onto SMPL-22)
+    preset: str  # what guess_mapping finds
     note: str
+    missing: tuple[str, ...] = ()  # SMPL joints the rig has no bone for (then the retarget refuses it)
 
 
 CHARACTERS: tuple[Character, ...] = (
@@ -35,6 +36,14 @@ CHARACTERS: tuple[Character, ...] = (
         "RIGIFY",
         "orange-juice-games' CC0 base mesh: a Rigify metarig with a one-bone neck (no spine.006), "
         "A-pose, facing +X, armature origin at the pelvis",
+    ),
+    Character(
+        "mannequiny", "mannequiny-0.3.0.glb",
+        "8005cc2ab9221ad605be2d1cbb89eea894583e72bd5f50a5fbe40243a64f0493",
+        "UNREAL",
+        "GDQuest's Mannequiny 0.3.0 (CC BY 4.0): Unreal-style names with '.l' sides, two spine bones "
+        "(spine_01, spine_02: no third), so 21 of 22 joints map and the retarget refuses it",
+        missing=("spine3",),
     ),
 )  # fmt: skip
 

@@ -76,3 +76,35 @@ def test_male_base_mesh_skin_moves_with_the_rig(bpy_scene):
         ev.to_mesh_clear()
         centres.append(co.mean(axis=0))
     assert np.linalg.norm(centres[2][:2] - centres[0][:2]) > 0.5  # the walk carries the body along
+
+
+def test_mannequiny_maps_by_unreal_names_but_lacks_a_spine_bone(bpy_scene):
+    """GDQuest's Mannequiny: UE-style names (``clavicle.l``) map 21 joints; with two spine bones the retarget
+    refuses it, naming the joint, and leaves its own animation as it was."""
+    obj = _load("mannequiny")
+    preset, mapping = retarget.guess_mapping(obj)
+    assert preset == "UNREAL" and len(mapping) == 21
+    assert sorted(set(pm.JOINT_NAMES) - set(mapping)) == list(BY_KEY["mannequiny"].missing) == ["spine3"]
+    assert mapping["L_collar"] == "clavicle.l" and mapping["spine2"] == "spine_02"
+    actions = len(bpy.data.actions)
+    action = obj.animation_data.action if obj.animation_data else None
+    with pytest.raises(ValueError, match=r"^bone mapping: unmapped required bones: spine3$"):
+        retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="walk")
+    assert len(bpy.data.actions) == actions
+    assert (obj.animation_data.action if obj.animation_data else None) == action
+
+
+@pytest.mark.parametrize("side", ["_l", ".l", "_L", ".L"])
+def test_unreal_preset_on_a_full_mannequin_skeleton(bpy_scene, tmp_path, side):
+    """A UE4-mannequin-named rig (built here) maps all 22 joints and,
+    with the motion's proportions, reproduces its joints."""
+    from addon_helpers import target_rest_y
+
+    from blender_addon import retarget_math as rm
+
+    names = {j: rm._unreal_side(b, side) for j, b in rm.PRESETS["UNREAL"].items()}
+    heads = pm.to_blender(target_rest_y(np.ones(22)))
+    obj = ir._armature("Mannequin", names, heads, ir._tails(heads))
+    preset, m = _retarget(obj, "01_walk_turn")
+    assert preset == "UNREAL"
+    assert m["pos_max_mm"] < 0.5 and m["dir_max_deg"] < 0.05 and abs(m["lowest_foot_vs_rest_mm"]) < 0.5
