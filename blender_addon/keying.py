@@ -71,6 +71,7 @@ class _Undo:
     tracks: list[bpy.types.NlaTrack] = field(default_factory=list)
     rotation_modes: dict[str, str] = field(default_factory=dict)  # bones switched to QUATERNION
     locations: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # stale locations zeroed
+    scales: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # stale pose scales reset to 1
 
     @classmethod
     def capture(cls, obj: bpy.types.Object, scene: bpy.types.Scene) -> _Undo:
@@ -92,6 +93,8 @@ class _Undo:
             self.obj.pose.bones[bone].rotation_mode = mode
         for bone, loc in self.locations.items():
             self.obj.pose.bones[bone].location = loc
+        for bone, scale in self.scales.items():
+            self.obj.pose.bones[bone].scale = scale
         ad = self.obj.animation_data
         if ad is not None:
             for tr in reversed(self.tracks):
@@ -351,6 +354,11 @@ def write_motion(
             if any(pb.location):
                 undo.locations[bone] = tuple(pb.location)
                 pb.location = (0.0, 0.0, 0.0)
+        for bone in solved.bone_names:  # likewise a pose scale, e.g. the last evaluated frame of an imported
+            pb = obj.pose.bones[bone]  # character's own animation (GDQuest's Mannequiny: thigh.l 1.026)
+            if tuple(pb.scale) != (1.0, 1.0, 1.0):
+                undo.scales[bone] = tuple(pb.scale)
+                pb.scale = (1.0, 1.0, 1.0)
         ad = obj.animation_data or obj.animation_data_create()
         if ad.action is not None and "mdd_batch" not in ad.action:
             undo.tracks.append(_stash(ad, ad.action, frame_start))

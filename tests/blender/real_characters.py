@@ -15,6 +15,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 HERE = Path(__file__).resolve().parent
 DEFAULT_FOLDER = HERE.parent / "data" / "characters"
 
@@ -82,3 +84,55 @@ def import_character(path: Path):
     bpy.context.view_layer.update()
     return arms[0]
 
+
+
+def measure_sparse(obj, full: dict[str, str], virtual: tuple[str, ...], joints_y, scale: float) -> dict:
+    """``imported_rigs.measure`` for a rig keyed by ``sparse_rig.retarget_sparse`` (some joints virtual).
+
+    Segment angles are split: ``dir_*`` over the driven segments between real joints (as ``measure``);
+    ``skipped_*`` over the segments that jump a virtual joint (spine1 -> spine3 past a virtual spine2): the rig
+    cannot bend there, so this is the bend it loses. A shoulder under a virtual collar hangs where the rig's
+    chest puts it (as SMPL's collar does in ``measure``), so it is in neither.
+    """
+    import imported_rigs as ir
+
+    from blender_addon import placement, sparse_rig
+    from blender_addon import posemath as pm
+
+    real = [j for j, n in enumerate(pm.JOINT_NAMES) if n not in virtual]
+    col = {j: k for k, j in enumerate(real)}
+    rest = sparse_rig.sparse_rest_pose(obj, full, virtual)
+    mw = np.array(obj.matrix_world)
+    frames = np.arange(1, len(joints_y) + 1)
+    got = ir.evaluated_heads(obj, [full[pm.JOINT_NAMES[j]] for j in real], frames)
+    want = placement.world_motion(joints_y, mw, rest.heads, scale=scale)[:, real]
+    rp = sparse_rig._real_parents(virtual)
+    driven, skipped = [], []
+    for j in real:
+        p = int(rp[j])
+        if p < 0:
+            continue
+        if p == pm.PARENTS[j]:
+            if (p, j) in ir.SEGMENTS:
+                driven.append((col[p], col[j]))
+        elif j not in (pm.L_SHOULDER, pm.R_SHOULDER):
+            skipped.append((col[p], col[j]))
+
+    def angles(pairs):
+        if not pairs:
+            return np.zeros((len(frames), 1))
+        return np.stack([ir._angle_deg(got[:, j] - got[:, p], want[:, j] - want[:, p]) for p, j in pairs], -1)
+
+    d, s = angles(driven), angles(skipped)
+    first = col[min(j for j in (pm.SPINE1, pm.SPINE2, pm.SPINE3) if j in col)]
+    up = ir._angle_deg(got[:, first] - got[:, 0], want[:, first] - want[:, 0])
+    feet = [col[j] for j in (pm.L_ANKLE, pm.R_ANKLE, pm.L_FOOT, pm.R_FOOT)]
+    rest_w = placement.to_world(mw, rest.heads[real])
+    pos = np.linalg.norm(got - want, axis=-1) / scale * 1e3
+    return {
+        "pos_mean_mm": float(pos.mean()), "pos_max_mm": float(pos.max()),
+        "dir_mean_deg": float(d.mean()), "dir_max_deg": float(d.max()),
+        "skipped_mean_deg": float(s.mean()), "skipped_max_deg": float(s.max()),
+        "spine_dir_deg": float(up.max()),
+        "lowest_foot_vs_rest_mm": float((got[:, feet, 2].min() - rest_w[feet, 2].min()) * 1e3),
+    }  # fmt: skip

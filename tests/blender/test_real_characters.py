@@ -108,3 +108,77 @@ def test_unreal_preset_on_a_full_mannequin_skeleton(bpy_scene, tmp_path, side):
     preset, m = _retarget(obj, "01_walk_turn")
     assert preset == "UNREAL"
     assert m["pos_max_mm"] < 0.5 and m["dir_max_deg"] < 0.05 and abs(m["lowest_foot_vs_rest_mm"]) < 0.5
+
+
+def _retarget_sparse(obj, motion: str) -> tuple[tuple[str, ...], dict]:
+    from blender_addon import sparse_rig
+
+    _, mapping = retarget.guess_mapping(obj)
+    full, virtual = sparse_rig.sparse_mapping(obj, mapping)
+    joints = fixture_motion(motion)
+    keyed = sparse_rig.retarget_sparse(obj, joints, name=motion, foot_lock=False)
+    assert keyed.actions[0]["mdd_virtual_joints"] == ", ".join(virtual)
+    return virtual, rc.measure_sparse(obj, full, virtual, joints, keyed.actions[0]["mdd_root_scale"])
+
+
+@pytest.mark.parametrize("motion", ["upstream_012314", "01_walk_turn"])
+def test_mannequiny_through_a_virtual_spine_joint(bpy_scene, motion):
+    """Two spine bones: spine2 is virtual, spine_01/spine_02 are spine1/spine3; the driven segments follow the
+    source, the spine loses only the bend it cannot make (spine1 -> spine3), feet on the rest's floor."""
+    obj = _load("mannequiny")
+    virtual, m = _retarget_sparse(obj, motion)
+    assert virtual == ("spine2",)
+    assert m["dir_max_deg"] < 0.05 and m["spine_dir_deg"] < 0.05
+    assert m["skipped_max_deg"] < 12.0  # measured 8.9° (upstream_012314), 2.0° (01_walk_turn): the lost bend
+    assert abs(m["lowest_foot_vs_rest_mm"]) < 0.5
+
+
+def test_stale_pose_scale_of_an_imported_character_is_reset(bpy_scene):
+    """The glTF importer leaves the last evaluated frame of the character's own animation on its pose bones
+    (Mannequiny: thigh.l scale 1.026); keying resets it on the keyed bones, else the legs come out long."""
+    from blender_addon import sparse_rig
+
+    obj = _load("mannequiny")
+    assert tuple(obj.pose.bones["thigh.l"].scale) != (1.0, 1.0, 1.0)
+    sparse_rig.retarget_sparse(obj, fixture_motion("01_walk_turn"), name="walk", foot_lock=False)
+    assert tuple(obj.pose.bones["thigh.l"].scale) == (1.0, 1.0, 1.0)
+
+
+def test_sparse_retarget_of_a_full_rig_is_the_retarget(bpy_scene):
+    """Nothing virtual: retarget_sparse keys what retarget_motion keys (the male base mesh, same evaluated pose)."""
+    from blender_addon import sparse_rig
+
+    obj = _load("male_base_mesh")
+    _, mapping = retarget.guess_mapping(obj)
+    assert sparse_rig.sparse_mapping(obj, mapping) == (mapping, ())
+    names = [mapping[j] for j in pm.JOINT_NAMES]
+    joints = fixture_motion("01_walk_turn")
+    retarget.retarget_motion(obj, joints, name="a", foot_lock=True)
+    a = ir.evaluated_heads(obj, names, range(1, 161, 7))
+    sparse_rig.retarget_sparse(obj, joints, name="b", foot_lock=True)
+    b = ir.evaluated_heads(obj, names, range(1, 161, 7))
+    assert np.abs(a - b).max() < 1e-5
+
+
+def test_sparse_retarget_still_names_required_joints(bpy_scene):
+    from blender_addon import sparse_rig
+
+    obj = _load("mannequiny")
+    _, mapping = retarget.guess_mapping(obj)
+    del mapping["L_wrist"], mapping["neck"]
+    with pytest.raises(ValueError, match=r"^bone mapping: unmapped required bones: neck, L_wrist$"):
+        sparse_rig.retarget_sparse(obj, fixture_motion("03_jump"), name="jump", mapping=mapping)
+
+
+def test_stale_pose_scale_is_reset_and_the_pose_exact(bpy_scene):
+    """Without any character file: a pose scale left on a mapped bone is reset by the keying (exact joints)."""
+    from addon_helpers import target_rest_y
+
+    from blender_addon import retarget_math as rm
+
+    heads = pm.to_blender(target_rest_y(np.ones(22)))
+    obj = ir._armature("Rig", dict(rm.PRESETS["MIXAMO"]), heads, ir._tails(heads))
+    obj.pose.bones["LeftUpLeg"].scale = (1.0, 1.05, 1.0)
+    _, m = _retarget(obj, "01_walk_turn")
+    assert tuple(obj.pose.bones["LeftUpLeg"].scale) == (1.0, 1.0, 1.0)
+    assert m["pos_max_mm"] < 0.5

@@ -1,0 +1,214 @@
+"""Retarget onto rigs that have fewer bones than SMPL-22: one or two spine bones, no collars.
+
+Many real characters lack a bone for some SMPL joints: GDQuest's Mannequiny has two spine
+bones, Khronos' RiggedFigure and CesiumMan have two and no collars. ``retarget.retarget_motion``
+refuses them (every joint needs a bone). Here the missing joints become *virtual*: they get a
+rest position on the target (a spine joint between its neighbours, a collar half-way from the
+chest to the shoulder), the motion is solved on the completed 22-joint rest as usual, and only
+the real bones are keyed. A real bone whose SMPL parent is virtual takes its rotation relative to
+its real parent, so the virtual joint's turn is folded into it. The bend at a virtual spine joint
+cannot be made (there is no bone to bend): the bone below it is pointed straight at the next real
+joint, so the joints above keep their positions and that segment's direction is the chord of the
+source's bent spine (``benchmarks/real_characters.py`` measures it). A virtual collar's shrug is lost:
+the shoulder hangs where the rig's chest puts it.
+
+The spine is read from the rig's hierarchy: the bones between the pelvis's and the neck's bones;
+with two, the lower is spine1 and the upper (where the neck and arms hang) spine3; with one, it is
+spine3. Entry point: ``retarget_sparse``; ``sparse_mapping`` says what would be virtual.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import bpy
+import numpy as np
+
+from . import placement
+from . import posemath as pm
+from . import retarget_math as rm
+from .keying import KeyedMotion, SolvedMotion, write_motion
+
+__all__ = ["OPTIONAL_JOINTS", "sparse_mapping", "sparse_rest_pose", "retarget_sparse"]
+
+OPTIONAL_JOINTS = ("spine1", "spine2", "spine3", "L_collar", "R_collar")
+_COLLAR_AT = 0.5  # a virtual collar's head: this far from spine3's head toward the shoulder's
+
+
+def _chain_between(bones, top: str, bottom: str) -> list[str]:
+    """Bone names strictly between ``bottom`` (an ancestor) and ``top``, bottom first; ValueError if not above."""
+    out = []
+    b = bones[top].parent
+    while b is not None and b.name != bottom:
+        out.append(b.name)
+        b = b.parent
+    if b is None:
+        raise ValueError(f"bone mapping: bone {top!r} is not under {bottom!r}")
+    return out[::-1]
+
+
+def sparse_mapping(obj: bpy.types.Object, mapping: Mapping[str, str]) -> tuple[dict[str, str], tuple[str, ...]]:
+    """(SMPL joint -> bone for the joints that have one, virtual joints) for ``obj`` and a partial ``mapping``.
+
+    Only ``OPTIONAL_JOINTS`` may be virtual; ValueError names any other missing joint.
+    """
+    m = {j: b for j, b in mapping.items() if b}
+    required = [j for j in pm.JOINT_NAMES if j not in OPTIONAL_JOINTS and j not in m]
+    if required:
+        raise ValueError(f"bone mapping: unmapped required bones: {', '.join(required)}")
+    bones = obj.data.bones
+    absent = sorted({b for b in m.values() if b not in bones})
+    if absent:
+        raise ValueError(f"bone mapping: bones not in the armature: {', '.join(absent)}")
+    spine = ("spine1", "spine2", "spine3")
+    if not all(j in m for j in spine):
+        chain = _chain_between(bones, m["neck"], m["pelvis"])
+        for j in spine:
+            m.pop(j, None)
+        if not chain:
+            raise ValueError("bone mapping: no bone between the pelvis and the neck for the spine")
+        if len(chain) == 1:
+            m["spine3"] = chain[0]
+        elif len(chain) == 2:
+            m["spine1"], m["spine3"] = chain
+        else:
+            m["spine1"], m["spine2"], m["spine3"] = chain[0], chain[1], chain[-1]
+    for side in "LR":
+        collar = f"{side}_collar"
+        if collar not in m:
+            between = _chain_between(bones, m[f"{side}_shoulder"], m["spine3"])
+            if between:
+                m[collar] = between[-1]
+    virtual = tuple(j for j in pm.JOINT_NAMES if j not in m)
+    return m, virtual
+
+
+def _real_parents(virtual: tuple[str, ...]) -> np.ndarray:
+    """Each joint's nearest ancestor that is not virtual (-1 for the pelvis)."""
+    out = np.array(pm.PARENTS, copy=True)
+    for j in range(pm.NUM_JOINTS):
+        p = int(out[j])
+        while p >= 0 and pm.JOINT_NAMES[p] in virtual:
+            p = int(pm.PARENTS[p])
+        out[j] = p
+    return out
+
+
+def sparse_rest_pose(obj: bpy.types.Object, mapping: Mapping[str, str], virtual: tuple[str, ...]) -> pm.RestPose:
+    """The 22-joint rest (armature space): the mapped bones', virtual joints placed between their neighbours."""
+    bones = obj.data.bones
+    parents = {b.name: (b.parent.name if b.parent else None) for b in bones}
+    owner = {b: j for j, b in mapping.items()}
+    real_parent = _real_parents(virtual)
+    problems = []
+    for j, name in enumerate(pm.JOINT_NAMES):  # nearest mapped ancestor bone = the nearest real SMPL ancestor's
+        if name in virtual:
+            continue
+        anc = parents[mapping[name]]
+        while anc is not None and anc not in owner:
+            anc = parents[anc]
+        want = pm.JOINT_NAMES[real_parent[j]] if real_parent[j] >= 0 else None
+        if (owner.get(anc) if anc is not None else None) != want:
+            problems.append(f"bone {mapping[name]!r} ({name}) must be under {mapping.get(want)!r} ({want})")
+    if problems:
+        raise ValueError("bone mapping: " + "; ".join(problems))
+    heads = np.zeros((pm.NUM_JOINTS, 3))
+    rots = np.zeros((pm.NUM_JOINTS, 3, 3))
+    for j, name in enumerate(pm.JOINT_NAMES):
+        if name not in virtual:
+            m = np.array(bones[mapping[name]].matrix_local)
+            heads[j], rots[j] = m[:3, 3], m[:3, :3]
+    idx = {n: i for i, n in enumerate(pm.JOINT_NAMES)}
+    spine = [idx["pelvis"], idx["spine1"], idx["spine2"], idx["spine3"]]
+    for k in (1, 2):  # virtual spine joints: evenly between the nearest real ones below and above
+        j = spine[k]
+        if pm.JOINT_NAMES[j] not in virtual:
+            continue
+        lo = max(i for i in range(k) if pm.JOINT_NAMES[spine[i]] not in virtual)
+        hi = min(i for i in range(k + 1, 4) if pm.JOINT_NAMES[spine[i]] not in virtual)
+        t = (k - lo) / (hi - lo)
+        heads[j] = (1 - t) * heads[spine[lo]] + t * heads[spine[hi]]
+        rots[j] = rots[spine[lo]]
+    for side in "LR":
+        c = idx[f"{side}_collar"]
+        if pm.JOINT_NAMES[c] in virtual:
+            s3, sh = idx["spine3"], idx[f"{side}_shoulder"]
+            heads[c] = heads[s3] + _COLLAR_AT * (heads[sh] - heads[s3])
+            rots[c] = rots[s3]
+    return pm.RestPose(heads, rots)
+
+
+def _solve(positions: np.ndarray, rest: pm.RestPose, virtual: tuple[str, ...]) -> tuple[pm.PoseChannels, list[int]]:
+    """Channels of the real joints (pelvis first), rotations relative to each joint's real parent.
+
+    A real joint whose primary child is virtual (spine1 under a virtual spine2) is swung so that its next real
+    joint along the chain (spine3) lands where the solve put it: the bend the rig cannot make is spread as one
+    straight segment, and the joints above keep their positions. Its twist is the solver's.
+    """
+    pose = pm.solve_pose(positions, rest)
+    real = [j for j, n in enumerate(pm.JOINT_NAMES) if n not in virtual]
+    if not virtual:
+        return pose, real
+    real_parent = _real_parents(virtual)
+    p = np.asarray(positions, dtype=np.float64)
+    g = pm.solve_rotations(p, rest)
+    for j in real:
+        c = int(pm.PRIMARY_CHILD[j])
+        if j == pm.PELVIS or c < 0 or pm.JOINT_NAMES[c] not in virtual:
+            continue  # (the pelvis also carries the hips: it keeps the solver's rotation)
+        while pm.JOINT_NAMES[c] in virtual:
+            c = int(pm.PRIMARY_CHILD[c])
+        now = np.einsum("...ik,k->...i", g[..., j, :, :], rest.heads[c] - rest.heads[j])
+        g[..., j, :, :] = pm.swing(now, p[..., c, :] - p[..., j, :]) @ g[..., j, :, :]
+    qg = pm.matrix_to_quat(g)
+    qb = pm.matrix_to_quat(rest.bone_rot)
+    quats = pose.quaternions.copy()
+    for j in real:
+        if j == pm.PELVIS:
+            continue
+        par = int(real_parent[j])
+        local = pm._qmul(pm._qconj(qb[j]), pm._qmul(pm._qconj(qg[..., par, :]), pm._qmul(qg[..., j, :], qb[j])))
+        quats[..., j, :] = pm.continuous_quats(np.where(local[..., :1] < 0, -local, local), axis=-2)
+    sub = pm.PoseChannels(pose.root_location, quats[..., real, :], pose.locations[..., real, :],
+                          pose.residual[..., real])  # fmt: skip
+    return sub, real
+
+
+def retarget_sparse(
+    obj: bpy.types.Object,
+    joints: np.ndarray,
+    *,
+    name: str,
+    mapping: Mapping[str, str] | None = None,
+    foot_lock: bool = True,
+    scene: bpy.types.Scene | None = None,
+    active: int = 0,
+    metadata: dict[str, object] | None = None,
+    report: Callable[..., object] | None = None,
+) -> KeyedMotion:
+    """``retarget.retarget_motion`` for a rig that lacks some of ``OPTIONAL_JOINTS`` (see the module's doc).
+
+    ``mapping=None`` uses the best-matching preset. The keys, actions and NLA tracks are those of
+    ``keying.write_motion``; the action's ``mdd_virtual_joints`` lists the joints that had no bone.
+    """
+    from .retarget import guess_mapping
+
+    if mapping is None:
+        _, mapping = guess_mapping(obj)
+    if not name.strip():
+        raise ValueError("name: must not be empty (actions are named after the prompt)")
+    full, virtual = sparse_mapping(obj, mapping)
+    rest = sparse_rest_pose(obj, full, virtual)
+    joints = pm.check_joints(joints)
+    matrix_world = np.array(obj.matrix_world)
+    scale = placement.leg_scale(rest.heads, matrix_world, joints)
+    motion = placement.armature_motion(joints, matrix_world, rest.heads, scale=scale)
+    contacts = rm.foot_contacts(joints) if foot_lock else None
+    lin = matrix_world[:3, :3]
+    floor = (lin.T @ np.array([0.0, 0.0, 1.0]), np.linalg.solve(lin, [0.0, 0.0, 1.0]))
+    positions = rm.retarget_positions(motion, rest, root_scale=1.0, contacts=contacts, floor=floor)
+    pose, real = _solve(positions, rest, virtual)
+    no_locations: list[list[int]] = [[] for _ in range(len(joints))]
+    solved = SolvedMotion(pose, no_locations, tuple(full[pm.JOINT_NAMES[j]] for j in real))
+    meta = {"root_scale": scale, "virtual_joints": ", ".join(virtual), **(metadata or {})}
+    return write_motion(obj, solved, name=name, scene=scene, active=active, metadata=meta, report=report)
