@@ -11,7 +11,9 @@ The characters of ``tests/blender/real_characters.py`` (sources, licences and SH
 * ``01_walk_turn``: the fixtures' walk (template bone lengths, 160 frames).
 
 A character whose rig lacks a bone for some SMPL joint (``Character.missing``) is imported and mapped, and
-the row is what the retarget says when it refuses it.
+the row is what the retarget says when it refuses it; then it is keyed through
+``sparse_rig.retarget_sparse`` (those joints virtual) and measured with ``real_characters.measure_sparse``,
+which also gives the angle of the segments that jump a virtual joint (the bend the rig cannot make).
 
 Measured on Blender's evaluated pose (``frame_set`` per frame; ``tests/blender/imported_rigs.measure``):
 per-joint world position error of the mapped bones' heads against the source joints placed as the
@@ -44,8 +46,8 @@ import imported_rigs as ir  # noqa: E402
 import real_characters as rc  # noqa: E402
 from addon_helpers import fixture_motion  # noqa: E402
 
+from blender_addon import placement, retarget, sparse_rig  # noqa: E402
 from blender_addon import posemath as pm  # noqa: E402
-from blender_addon import retarget  # noqa: E402
 from blender_addon.render import check_egl  # noqa: E402
 
 MOTIONS = ("upstream_012314", "01_walk_turn")
@@ -67,7 +69,27 @@ def measure(c: rc.Character, motion: str) -> dict:
     scale = float(keyed.actions[0]["mdd_root_scale"])
     m = ir.measure(obj, names, joints, ir.world_rest_heads(obj, names), scale)
     return {"character": c.key, "preset": preset, "motion": motion, "frames": len(joints), "leg_scale": scale,
-            "retarget_s": keying_s, **m, "_obj": obj, "_names": names}  # fmt: skip
+            "retarget_s": keying_s, **m, "_obj": obj, "_pelvis": names[pm.PELVIS],
+            "_rest_world": ir.world_rest_heads(obj, names)}  # fmt: skip
+
+
+def measure_sparse(c: rc.Character, motion: str) -> dict:
+    """``measure`` through ``sparse_rig.retarget_sparse`` (a rig lacking some joints: they are virtual)."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = rc.import_character(rc.path_of(c))
+    preset, mapping = retarget.guess_mapping(obj)
+    full, virtual = sparse_rig.sparse_mapping(obj, mapping)
+    joints = fixture_motion(motion)
+    t0 = time.perf_counter()
+    keyed = sparse_rig.retarget_sparse(obj, joints, name=motion, foot_lock=False)
+    keying_s = time.perf_counter() - t0
+    scale = float(keyed.actions[0]["mdd_root_scale"])
+    m = rc.measure_sparse(obj, full, virtual, joints, scale)
+    rest = sparse_rig.sparse_rest_pose(obj, full, virtual)
+    return {"character": c.key, "preset": f"{preset} + virtual {', '.join(virtual)}", "motion": motion,
+            "frames": len(joints), "leg_scale": scale, "retarget_s": keying_s, **m, "_obj": obj,
+            "_pelvis": full["pelvis"],
+            "_rest_world": placement.to_world(np.array(obj.matrix_world), rest.heads)}  # fmt: skip
 
 
 def _look_at(cam, target: np.ndarray, direction: np.ndarray, distance: float) -> None:
@@ -83,7 +105,7 @@ def render(row: dict, out: Path) -> Path:
     from PIL import Image, ImageDraw
 
     check_egl()
-    obj, names = row["_obj"], row["_names"]
+    obj = row["_obj"]
     sc = bpy.context.scene
     sc.render.engine = "BLENDER_WORKBENCH"
     sc.render.resolution_x, sc.render.resolution_y = PANEL
@@ -103,7 +125,7 @@ def render(row: dict, out: Path) -> Path:
             o.color = (0.86, 0.62, 0.45, 1.0)
     sc.display.shading.background_type = "VIEWPORT"
     sc.display.shading.background_color = (0.95, 0.95, 0.95)
-    rest = ir.world_rest_heads(obj, names)
+    rest = row["_rest_world"]
     left = rest[pm.L_HIP] - rest[pm.R_HIP]
     forward = np.cross(left, [0.0, 0.0, 1.0])
     forward /= np.linalg.norm(forward)
@@ -128,7 +150,7 @@ def render(row: dict, out: Path) -> Path:
     with tempfile.TemporaryDirectory() as tmp:
         for i, f in enumerate(frames):
             sc.frame_set(int(f))
-            pelvis = ir.evaluated_heads(obj, [names[pm.PELVIS]], [int(f)])[0, 0]
+            pelvis = ir.evaluated_heads(obj, [row["_pelvis"]], [int(f)])[0, 0]
             target = np.array([pelvis[0], pelvis[1], floor_z + height * 0.45])
             _look_at(cam, target, view, 10.0)
             sc.render.filepath = str(Path(tmp) / f"{i}.png")
@@ -154,8 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     print(f"characters from {rc.folder()}")
     print("| character | preset | motion | frames | leg scale | pos mean mm | pos max mm | segment max ° "
-          "| pelvis-spine max ° | lowest foot vs rest mm | retarget s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "| across a virtual joint max ° | pelvis-spine max ° | lowest foot vs rest mm | retarget s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for c in rc.CHARACTERS:
         path = rc.path_of(c)
         if path is None:
@@ -173,11 +195,11 @@ def main(argv: list[str] | None = None) -> int:
             except ValueError as exc:
                 print(f"| {c.key} | {preset} ({len(mapping)} of 22 joints) | refused: {exc} |")
                 rows.append({"character": c.key, "preset": preset, "mapped": len(mapping), "refused": str(exc)})
-            continue
         for motion in MOTIONS:
-            row = measure(c, motion)
+            row = (measure_sparse if c.missing else measure)(c, motion)
+            skipped = f"{row['skipped_max_deg']:.2f}" if "skipped_max_deg" in row else "-"
             print(f"| {c.key} | {row['preset']} | {motion} | {row['frames']} | {row['leg_scale']:.3f} "
-                  f"| {row['pos_mean_mm']:.1f} | {row['pos_max_mm']:.1f} | {row['dir_max_deg']:.4f} "
+                  f"| {row['pos_mean_mm']:.1f} | {row['pos_max_mm']:.1f} | {row['dir_max_deg']:.4f} | {skipped} "
                   f"| {row['spine_dir_deg']:.4f} | {row['lowest_foot_vs_rest_mm']:+.3f} | {row['retarget_s']:.2f} |")
             if args.render and motion == RENDER_MOTION:
                 png = render(row, args.out / f"characters_{c.key}.png")
