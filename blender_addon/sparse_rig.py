@@ -14,7 +14,8 @@ the shoulder hangs where the rig's chest puts it.
 
 The spine is read from the rig's hierarchy: the bones between the pelvis's and the neck's bones;
 with two, the lower is spine1 and the upper (where the neck and arms hang) spine3; with one, it is
-spine3. Entry point: ``retarget_sparse``; ``sparse_mapping`` says what would be virtual.
+spine1 (spine2 and spine3 virtual, between it and the neck). Entry point: ``retarget_sparse``;
+``sparse_mapping`` says what would be virtual.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def sparse_mapping(obj: bpy.types.Object, mapping: Mapping[str, str]) -> tuple[d
         if not chain:
             raise ValueError("bone mapping: no bone between the pelvis and the neck for the spine")
         if len(chain) == 1:
-            m["spine3"] = chain[0]
+            m["spine1"] = chain[0]
         elif len(chain) == 2:
             m["spine1"], m["spine3"] = chain
         else:
@@ -76,7 +77,8 @@ def sparse_mapping(obj: bpy.types.Object, mapping: Mapping[str, str]) -> tuple[d
     for side in "LR":
         collar = f"{side}_collar"
         if collar not in m:
-            between = _chain_between(bones, m[f"{side}_shoulder"], m["spine3"])
+            chest = next(m[j] for j in ("spine3", "spine2", "spine1") if j in m)
+            between = _chain_between(bones, m[f"{side}_shoulder"], chest)
             if between:
                 m[collar] = between[-1]
     virtual = tuple(j for j in pm.JOINT_NAMES if j not in m)
@@ -119,13 +121,13 @@ def sparse_rest_pose(obj: bpy.types.Object, mapping: Mapping[str, str], virtual:
             m = np.array(bones[mapping[name]].matrix_local)
             heads[j], rots[j] = m[:3, 3], m[:3, :3]
     idx = {n: i for i, n in enumerate(pm.JOINT_NAMES)}
-    spine = [idx["pelvis"], idx["spine1"], idx["spine2"], idx["spine3"]]
-    for k in (1, 2):  # virtual spine joints: evenly between the nearest real ones below and above
+    spine = [idx["pelvis"], idx["spine1"], idx["spine2"], idx["spine3"], idx["neck"]]
+    for k in (1, 2, 3):  # virtual spine joints: evenly between the nearest real ones below and above
         j = spine[k]
         if pm.JOINT_NAMES[j] not in virtual:
             continue
         lo = max(i for i in range(k) if pm.JOINT_NAMES[spine[i]] not in virtual)
-        hi = min(i for i in range(k + 1, 4) if pm.JOINT_NAMES[spine[i]] not in virtual)
+        hi = min(i for i in range(k + 1, 5) if pm.JOINT_NAMES[spine[i]] not in virtual)
         t = (k - lo) / (hi - lo)
         heads[j] = (1 - t) * heads[spine[lo]] + t * heads[spine[hi]]
         rots[j] = rots[spine[lo]]
