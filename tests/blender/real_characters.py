@@ -4,8 +4,9 @@ The character files are not in the repository (see LICENSE.md there for why and 
 comes from); ``folder()`` looks for them in ``$MDD_CHARACTERS`` (a folder), else in
 ``tests/data/characters``. Tests skip when a file is missing.
 
-Each entry: the file, the importer (Blender's, at its defaults), the preset ``guess_mapping``
-is expected to find and what is known of the rig.
+Each entry: the file, its SHA-256, the preset ``guess_mapping`` is expected to find, what is known
+of the rig and the SMPL joints it has no bone for (those go through ``sparse_rig``; ``measure_sparse``
+measures them).
 """
 
 from __future__ import annotations
