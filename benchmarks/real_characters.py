@@ -21,6 +21,9 @@ add-on places them (object transform, leg-length scale), divided by that scale, 
 the angle between each driven segment and the source's (max, degrees); the pelvis-spine segment's
 (upright); the lowest foot joint over the clip against the rest's (mm; feet on the floor).
 
+Then rigs built from the motion's own rest with some bones left out (``real_characters.rig_without``),
+through ``sparse_rig.retarget_sparse`` (no file needed).
+
 ``--render`` writes ``assets/previews/characters_<key>.png``: five poses of ``upstream_012314``
 side by side, Workbench engine, orthographic camera following the pelvis at a three-quarter view.
 """
@@ -54,6 +57,8 @@ MOTIONS = ("upstream_012314", "01_walk_turn")
 RENDER_MOTION = "upstream_012314"
 PANEL = (300, 400)  # width, height of one pose
 POSES = 5
+SYNTHETIC = (("spine2",), ("spine2", "L_collar", "R_collar"), ("spine2", "spine3"),
+             ("spine2", "spine3", "L_collar", "R_collar"))  # fmt: skip
 
 
 def measure(c: rc.Character, motion: str) -> dict:
@@ -205,6 +210,21 @@ def main(argv: list[str] | None = None) -> int:
                 png = render(row, args.out / f"characters_{c.key}.png")
                 print(f"wrote {png} ({png.stat().st_size // 1024} KB)", file=sys.stderr)
             rows.append({k: v for k, v in row.items() if not k.startswith("_")})
+    print("\nrigs built from the motion's rest without some bones (sparse_rig.retarget_sparse, upstream_012314):")
+    print("| bones left out | pos mean mm | pos max mm | segment max ° | across a virtual joint max ° "
+          "| lowest foot vs rest mm |")
+    print("|---|---|---|---|---|---|")
+    for drop in SYNTHETIC:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        obj = rc.rig_without(drop)
+        _, mapping = retarget.guess_mapping(obj)
+        full, virtual = sparse_rig.sparse_mapping(obj, mapping)
+        joints = fixture_motion(RENDER_MOTION)
+        keyed = sparse_rig.retarget_sparse(obj, joints, name="clip", foot_lock=False)
+        m = rc.measure_sparse(obj, full, virtual, joints, keyed.actions[0]["mdd_root_scale"])
+        print(f"| {', '.join(drop)} | {m['pos_mean_mm']:.1f} | {m['pos_max_mm']:.1f} | {m['dir_max_deg']:.4f} "
+              f"| {m['skipped_max_deg']:.2f} | {m['lowest_foot_vs_rest_mm']:+.3f} |")
+        rows.append({"synthetic": list(drop), **m})
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0

@@ -137,3 +137,40 @@ def measure_sparse(obj, full: dict[str, str], virtual: tuple[str, ...], joints_y
         "spine_dir_deg": float(up.max()),
         "lowest_foot_vs_rest_mm": float((got[:, feet, 2].min() - rest_w[feet, 2].min()) * 1e3),
     }  # fmt: skip
+
+
+def rig_without(drop: tuple[str, ...]):
+    """A Mixamo-named rig on the motion's own rest without the bones of ``drop`` (children re-parented up)."""
+    import bpy
+    import imported_rigs as ir
+    from addon_helpers import target_rest_y
+
+    from blender_addon import posemath as pm
+    from blender_addon import retarget_math as rm
+
+    names = dict(rm.PRESETS["MIXAMO"])
+    heads = pm.to_blender(target_rest_y(np.ones(22)))
+    tails = ir._tails(heads)
+    arm = bpy.data.armatures.new("Sparse")
+    obj = bpy.data.objects.new("Sparse", arm)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    ebs = {}
+    for j, joint in enumerate(pm.JOINT_NAMES):
+        if joint in drop:
+            continue
+        eb = arm.edit_bones.new(names[joint])
+        child = int(pm.PRIMARY_CHILD[j])
+        while child >= 0 and pm.JOINT_NAMES[child] in drop:
+            child = int(pm.PRIMARY_CHILD[child])
+        eb.head, eb.tail = heads[j].tolist(), (heads[child] if child >= 0 else tails[j]).tolist()
+        ebs[j] = eb
+    for j, eb in ebs.items():
+        p = int(pm.PARENTS[j])
+        while p >= 0 and pm.JOINT_NAMES[p] in drop:
+            p = int(pm.PARENTS[p])
+        if p >= 0:
+            eb.parent = ebs[p]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return obj

@@ -184,40 +184,6 @@ def test_stale_pose_scale_is_reset_and_the_pose_exact(bpy_scene):
     assert m["pos_max_mm"] < 0.5
 
 
-def _sparse_rig(drop: tuple[str, ...]):
-    """A Mixamo-named rig on the motion's own rest without the bones of ``drop`` (children re-parented up)."""
-    from addon_helpers import target_rest_y
-
-    from blender_addon import retarget_math as rm
-
-    names = dict(rm.PRESETS["MIXAMO"])
-    heads = pm.to_blender(target_rest_y(np.ones(22)))
-    tails = ir._tails(heads)
-    arm = bpy.data.armatures.new("Sparse")
-    obj = bpy.data.objects.new("Sparse", arm)
-    bpy.context.scene.collection.objects.link(obj)
-    bpy.context.view_layer.objects.active = obj
-    bpy.ops.object.mode_set(mode="EDIT")
-    ebs = {}
-    for j, joint in enumerate(pm.JOINT_NAMES):
-        if joint in drop:
-            continue
-        eb = arm.edit_bones.new(names[joint])
-        child = int(pm.PRIMARY_CHILD[j])
-        while child >= 0 and pm.JOINT_NAMES[child] in drop:
-            child = int(pm.PRIMARY_CHILD[child])
-        eb.head, eb.tail = heads[j].tolist(), (heads[child] if child >= 0 else tails[j]).tolist()
-        ebs[j] = eb
-    for j, eb in ebs.items():
-        p = int(pm.PARENTS[j])
-        while p >= 0 and pm.JOINT_NAMES[p] in drop:
-            p = int(pm.PARENTS[p])
-        if p >= 0:
-            eb.parent = ebs[p]
-    bpy.ops.object.mode_set(mode="OBJECT")
-    return obj
-
-
 @pytest.mark.parametrize("drop", [("spine2",), ("spine2", "L_collar", "R_collar"), ("spine2", "spine3"),
                                   ("spine2", "spine3", "L_collar", "R_collar")])
 def test_sparse_retarget_without_spine_bones_or_collars(bpy_scene, drop):
@@ -225,7 +191,7 @@ def test_sparse_retarget_without_spine_bones_or_collars(bpy_scene, drop):
     virtual, the rest is keyed; driven segments follow the source, upright, feet on the floor."""
     from blender_addon import sparse_rig
 
-    obj = _sparse_rig(drop)
+    obj = rc.rig_without(drop)
     preset, mapping = retarget.guess_mapping(obj)
     with pytest.raises(ValueError, match="unmapped required bones"):
         retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="walk")
