@@ -205,7 +205,7 @@ def retarget_sparse(
     matrix_world = np.array(obj.matrix_world)
     scale = placement.leg_scale(rest.heads, matrix_world, joints)
     motion = placement.armature_motion(joints, matrix_world, rest.heads, scale=scale)
-    contacts = rm.foot_contacts(joints) if foot_lock else None
+    contacts = rm.foot_contacts(joints, toes=True) if foot_lock else None  # as retarget_motion without contacts
     lin = matrix_world[:3, :3]
     floor = (lin.T @ np.array([0.0, 0.0, 1.0]), np.linalg.solve(lin, [0.0, 0.0, 1.0]))
     positions = rm.retarget_positions(motion, rest, root_scale=1.0, contacts=contacts, floor=floor)
@@ -213,4 +213,5 @@ def retarget_sparse(
     no_locations: list[list[int]] = [[] for _ in range(len(joints))]
     solved = SolvedMotion(pose, no_locations, tuple(full[pm.JOINT_NAMES[j]] for j in real))
     meta = {"root_scale": scale, "virtual_joints": ", ".join(virtual), **(metadata or {})}
-    return write_motion(obj, solved, name=name, scene=scene, active=active, metadata=meta, report=report)
+    return write_motion(obj, solved, name=name, scene=scene, active=active, metadata=meta, report=report,
+                        joints=joints)  # fmt: skip
