@@ -203,3 +203,23 @@ def test_sparse_retarget_without_spine_bones_or_collars(bpy_scene, drop):
     assert m["dir_max_deg"] < 0.05 and abs(m["lowest_foot_vs_rest_mm"]) < 0.5
     assert m["spine_dir_deg"] < 0.05
     assert m["skipped_max_deg"] < 15.0
+
+
+def test_reset_pose_scale_is_put_back_when_keying_fails(bpy_scene, monkeypatch):
+    """The stale-scale reset is undone with everything else when the keying fails midway."""
+    from addon_helpers import target_rest_y
+
+    from blender_addon import keying
+    from blender_addon import retarget_math as rm
+
+    heads = pm.to_blender(target_rest_y(np.ones(22)))
+    obj = ir._armature("Rig", dict(rm.PRESETS["MIXAMO"]), heads, ir._tails(heads))
+    obj.pose.bones["LeftUpLeg"].scale = (1.0, 1.05, 1.0)
+
+    def failing_fill(*args):
+        raise RuntimeError("injected failure")
+
+    monkeypatch.setattr(keying, "_fill_action", failing_fill)
+    with pytest.raises(RuntimeError, match="injected"):
+        retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="walk", foot_lock=False)
+    assert tuple(round(v, 6) for v in obj.pose.bones["LeftUpLeg"].scale) == (1.0, 1.05, 1.0)
