@@ -189,6 +189,17 @@ def test_an_edit_keeps_the_input_outside_the_range_without_a_jump(pipe, take):
 
 
 @needs_model
+def test_an_edit_of_a_foreign_file_keeps_its_frames(pipe):
+    """An OptiTrack Arena BVH (100 fps, no toes; tests/data/mocap/foreign) read as the importer reads it."""
+    clip = read_motion(MOCAP / "foreign" / "bvh_matlab_optitrack_louise.bvh.xz")
+    assert clip.shape == (80, 22, 3)  # 400 frames at 100 fps: 4 s at 20 fps
+    out = edit_motion(pipe, clip, 20, 52, "a person waves with the right hand", samples=1, seed=0, steps=STEPS)
+    assert np.array_equal(out.joints[0, :20], clip[:20])
+    np.testing.assert_allclose(pair_distances(out.joints[0, 52:]), pair_distances(clip[52:]), atol=1e-4)
+    assert not [s for row in out.seams for s in row if s.jump], out.seams
+
+
+@needs_model
 def test_an_edit_of_the_start_leads_into_the_kept_rest(pipe, take):
     out = edit_motion(pipe, take, 0, 50, "a person walks forward", seed=0, steps=STEPS)
     assert np.array_equal(out.joints[0, 50:], take[50:])
