@@ -32,6 +32,7 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from mdd_core.diffusion.denoiser import Denoiser, DenoiserConfig
+from mdd_core.diffusion.importance import TimestepSampler
 from mdd_core.diffusion.schedule import MaskReplaceSchedule, ScheduleConfig
 from mdd_core.text.hsa import HSAHead
 from mdd_core.training.ddp import DistInfo
@@ -79,7 +80,8 @@ def denoiser_case(size: str, batch: int, device: torch.device):
     torch.manual_seed(0)
     model = _TextAndDenoiser(config)
     schedule = MaskReplaceSchedule(ScheduleConfig(num_codes=config.num_codes, num_timesteps=config.num_timesteps))
-    schedule.lt_count += 1000  # importance sampling on, as after the first steps of a run
+    sampler = TimestepSampler(config.num_timesteps, count=torch.full((config.num_timesteps,), 1000))
+    # ^ importance sampling on, as after the first steps of a run
     gen = torch.Generator().manual_seed(0)
     pool = []
     for _ in range(2):
@@ -94,10 +96,10 @@ def denoiser_case(size: str, batch: int, device: torch.device):
 
     def loss_fn(m: nn.Module, b):
         tokens, states, mask, drop = b
-        t, pt = schedule.sample_timesteps(tokens.shape[0], device=tokens.device)
+        t, pt = sampler.sample(tokens.shape[0], device=tokens.device)
         x_t = schedule.q_sample(tokens, t)
         logits = m(x_t, t, states, mask, drop)
-        out = schedule.training_loss(schedule.predict_log_x0(logits), tokens, x_t, t, pt, update_history=False)
+        out = schedule.training_loss(schedule.predict_log_x0(logits), tokens, x_t, t, pt)
         return out.loss, {}
 
     return model, loss_fn, pool, 0.5

@@ -92,7 +92,7 @@ def sample_tokens(denoiser: Denoiser, schedule: MaskReplaceSchedule, condition: 
     """Reverse diffusion from all-MASK to codes. Returns (B, max length) tokens, PAD past each length.
 
     ``condition``: one row per sequence (B, L, d). ``null``: the null condition (1 or B rows), needed
-    when ``scale > 0``. ``steps``: strided sampling (``schedule.set_timesteps``), default T.
+    when ``scale > 0``. ``steps``: strided sampling (``schedule.strided_timesteps``), default T.
     ``callback(step_index, t, x)`` after each step (progress, cancel by raising).
     """
     if guidance not in GUIDANCE_RULES:
@@ -120,10 +120,8 @@ def sample_tokens(denoiser: Denoiser, schedule: MaskReplaceSchedule, condition: 
         text = denoiser.precompute_text(condition.states, condition.mask)
 
     # The strided timesteps are this call's own: the schedule object is shared (a worker's cached
-    # pipeline), so nothing about one generation is stored on it.
-    timesteps = schedule.strided_timesteps(schedule.num_timesteps if steps is None else steps).tolist()
-    for i, t in enumerate(timesteps):
-        prev_t = timesteps[i + 1] if i + 1 < len(timesteps) else -1
+    # pipeline, a callback that generates again), so nothing about one generation is stored on it.
+    for i, (t, prev_t) in enumerate(schedule.timestep_pairs(schedule.num_timesteps if steps is None else steps)):
         net_in = torch.cat([x, x]) if guided else x
         log_p = schedule.predict_log_x0(denoiser(net_in, torch.full((net_in.shape[0],), t, device=device), text=text))
         if guided:

@@ -22,14 +22,17 @@ Where the project departs from ``diffusers.VQDiffusionScheduler`` (same schedule
 posterior wherever both are defined; tests compare them):
 
 * PAD: diffusers has no padding class; here PAD positions pass through every call.
-* ``set_timesteps(n)`` takes a true stride (``n`` evenly spaced steps, SPEC §8); diffusers
-  takes steps ``n-1 .. 0`` of the training schedule. The posterior of a skipped span is
+* ``strided_timesteps(n)`` is a true stride (``n`` evenly spaced steps, SPEC §8); diffusers'
+  ``set_timesteps`` takes steps ``n-1 .. 0`` of the training schedule. The posterior of a skipped span is
   computed exactly (``q_posterior(..., prev_t=...)``), where VQ-Diffusion's ``sample_fast``
   uses the one-step posterior of the earlier timestep (R§4.7).
 * ``step`` at ``t = 0`` computes the posterior towards ``x_0`` (equal to the model's
   prediction, as the algebra shows); diffusers returns the prediction directly. Same law.
 * Guidance (probability space, paper eq. 8) and fixed tokens live in ``sampling.py``;
   diffusers' pipeline guides in log space.
+* No state: the schedule is pure math over its config, shared by a pipeline's concurrent generations
+  and by training. A generation's timesteps are its own (``step(..., prev_t=)``); the importance-sampling
+  statistics of training are the trainer's (``importance.py``). diffusers stores both on the scheduler.
 """
 
 from __future__ import annotations
@@ -42,7 +45,6 @@ import torch
 import torch.nn.functional as F
 
 from mdd_core.config import ConfigBase
-from mdd_core.errors import CheckpointError
 from mdd_core.pretrained import PretrainedMixin
 
 # log of VQ-Diffusion's "zero" (one-hot vectors are clamped at 1e-30 before the log).
@@ -118,7 +120,8 @@ class ScheduleConfig(ConfigBase):
     mask_end: float = 0.99999
     aux_loss_weight: float = 5.0e-4
     adaptive_aux_loss: bool = True
-    # Importance sampling of t starts once every t has been seen more than this many times.
+    # Importance sampling of t (training: importance.TimestepSampler) starts once every t has been seen more
+    # than this many times. Kept here, with the schedule it samples, so schedule/config.json is unchanged.
     importance_min_count: int = 10
 
 
@@ -151,9 +154,8 @@ class ScheduleLoss:
 class MaskReplaceSchedule(PretrainedMixin):
     """Forward process, posteriors, loss terms and sampling step of mask-and-replace diffusion.
 
-    No parameters and no network: the trainer passes the denoiser's x0 prediction in. The
-    importance-sampling statistics (``lt_history``, ``lt_count``) are state; save them with
-    ``state_dict()`` for an exact resume.
+    No parameters, no network and no state: the trainer passes the denoiser's x0 prediction in, a
+    sampler the timesteps of its own generation; nothing a call does changes the object.
     """
 
     config_class = ScheduleConfig
@@ -189,10 +191,6 @@ class MaskReplaceSchedule(PretrainedMixin):
         self.log_at, self.log_bt, self.log_ct = la.float(), lb.float(), lg.float()
         lca, lcb, lcg = self.log_coefficients(torch.full_like(steps, -1), steps, dtype=torch.float64)
         self.log_cumprod_at, self.log_cumprod_bt, self.log_cumprod_ct = lca.float(), lcb.float(), lcg.float()
-
-        self.lt_history = torch.zeros(t_max, dtype=torch.float64)
-        self.lt_count = torch.zeros(t_max, dtype=torch.int64)
-        self.timesteps = torch.arange(t_max - 1, -1, -1)
 
     # -- configuration --------------------------------------------------------
 
@@ -418,29 +416,20 @@ class MaskReplaceSchedule(PretrainedMixin):
         t_max, n = self.num_timesteps, num_steps
         return torch.tensor([(t_max * (n - i)) // n - 1 for i in range(n)], dtype=torch.long)
 
-    def set_timesteps(self, num_steps: int) -> torch.Tensor:
-        """diffusers' stateful form of ``strided_timesteps`` (for ``step`` without ``prev_t``); the sampler
-        passes ``prev_t`` instead, so a shared schedule is never changed by a generation."""
-        self.timesteps = self.strided_timesteps(num_steps)
-        return self.timesteps
-
-    def previous_timestep(self, t: int) -> int:
-        """The timestep after ``t`` in ``self.timesteps`` (-1 after the last one: the clean tokens)."""
-        hits = torch.nonzero(self.timesteps == int(t))
-        if hits.numel() == 0:
-            raise ValueError(f"timestep {t} is not one of the current timesteps {self.timesteps.tolist()}")
-        i = int(hits[0])
-        return int(self.timesteps[i + 1]) if i + 1 < len(self.timesteps) else -1
+    def timestep_pairs(self, num_steps: int) -> list[tuple[int, int]]:
+        """(t, prev_t) of each step of ``strided_timesteps(num_steps)``; prev_t = -1 after the last (x_0)."""
+        steps = self.strided_timesteps(num_steps).tolist()
+        return list(zip(steps, steps[1:] + [-1], strict=True))
 
     def step(self, log_p_x0: torch.Tensor, t: int, x_t: torch.Tensor, *, generator: torch.Generator | None = None,
              prev_t: int | None = None) -> ScheduleStepOutput:
-        """One reverse step from ``x_t`` to the previous timestep of ``self.timesteps`` (or ``prev_t``).
+        """One reverse step from ``x_t`` at ``t`` to ``prev_t`` (default ``t - 1``; -1: the clean tokens).
 
         ``log_p_x0``: (B, K, N) normalised log p(x_0 | x_t) (after any guidance). PAD is kept;
         the last step (to x_0) never produces MASK.
         """
         t = int(t)
-        prev = self.previous_timestep(t) if prev_t is None else int(prev_t)
+        prev = t - 1 if prev_t is None else int(prev_t)
         log_probs = self.q_posterior(log_p_x0, x_t, t, prev)  # a fresh tensor: ours to change
         if prev == -1:
             log_probs[:, self.mask_id] = -math.inf  # x_0 holds codes only
@@ -456,34 +445,12 @@ class MaskReplaceSchedule(PretrainedMixin):
         log_p = F.log_softmax(logits.to(torch.float64, memory_format=torch.contiguous_format), dim=1).to(logits.dtype)
         return log_p.clamp(LOG_CLAMP, 0.0) if log_p.requires_grad else log_p.clamp_(LOG_CLAMP, 0.0)
 
-    def sample_timesteps(self, batch_size: int, *, generator: torch.Generator | None = None,
-                         device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
-        """(t, p_t): uniform until every t was seen more than ``importance_min_count`` times, then
-        p(t) proportional to sqrt(E[L_t^2]) + 1e-4 with p(0) := p(1) (VQ-Diffusion's importance sampling)."""
-        t_max = self.num_timesteps
-        if bool((self.lt_count <= self.config.importance_min_count).any()):
-            t = torch.randint(0, t_max, (batch_size,), generator=generator)
-            pt = torch.full((batch_size,), 1.0 / t_max, dtype=torch.float64)
-        else:
-            weight = torch.sqrt(self.lt_history + 1e-10) + 1e-4
-            weight[0] = weight[1]  # the decoder term at t = 0 gets L_1's weight
-            p = weight / weight.sum()
-            t = torch.multinomial(p, batch_size, replacement=True, generator=generator)
-            pt = p[t]
-        return t.to(device), pt.to(device=device, dtype=torch.float32)
-
-    def update_history(self, t: torch.Tensor, lt: torch.Tensor) -> None:
-        """E[L_t^2] <- 0.9 E[L_t^2] + 0.1 L_t^2 per sample, in batch order (deterministic with repeated t)."""
-        for step, value in zip(t.tolist(), lt.detach().double().cpu().tolist(), strict=True):
-            self.lt_history[step] = 0.9 * self.lt_history[step] + 0.1 * value * value
-            self.lt_count[step] += 1
-
     def training_loss(self, log_x0_hat: torch.Tensor, x0: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor,
-                      pt: torch.Tensor, *, update_history: bool = True) -> ScheduleLoss:
+                      pt: torch.Tensor) -> ScheduleLoss:
         """VB loss with importance weights plus the auxiliary x0 loss (R§4.4), over valid positions.
 
         ``log_x0_hat``: (B, K, N) from ``predict_log_x0``; ``x0``: (B, N) codes or PAD; ``x_t``: the
-        ``q_sample`` of x0 at ``t``; ``pt``: the probabilities ``sample_timesteps`` returned.
+        ``q_sample`` of x0 at ``t``; ``pt``: the probabilities t was drawn with (``TimestepSampler``).
         Every term is summed over valid positions per sample (PAD positions count nothing) and the
         batch total is divided by the number of valid positions (DEV's sum-of-lengths reduction;
         VQ-Diffusion divides by B * N, the same when nothing is padded).
@@ -506,8 +473,6 @@ class MaskReplaceSchedule(PretrainedMixin):
         decoder_nll = (-(log_x0.exp() * log_model).sum(dim=1) * weight).sum(dim=1)
         at_start = t == 0
         lt = torch.where(at_start, decoder_nll, kl)
-        if update_history:
-            self.update_history(t, lt)
         pt = pt.to(dtype)
         vb = lt / pt
 
@@ -519,21 +484,3 @@ class MaskReplaceSchedule(PretrainedMixin):
             aux = factor * self.config.aux_loss_weight * aux_term / pt
         loss = (vb + aux).sum() / num_valid.to(dtype)
         return ScheduleLoss(loss=loss, vb=vb, aux=aux, lt=lt.detach(), num_valid=num_valid, log_model=log_model)
-
-    # -- state and saving -----------------------------------------------------
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        """Importance-sampling statistics, for checkpoints (safetensors-compatible)."""
-        return {"lt_history": self.lt_history.clone(), "lt_count": self.lt_count.clone()}
-
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        expected = {"lt_history": (torch.float64, self.lt_history.shape),
-                    "lt_count": (torch.int64, self.lt_count.shape)}
-        if set(state) != set(expected):
-            raise CheckpointError(f"schedule state must hold {sorted(expected)}, got {sorted(state)}")
-        for name, (dtype, shape) in expected.items():
-            value = state[name]
-            if value.shape != shape:
-                raise CheckpointError(f"schedule state {name}: shape {tuple(value.shape)}, expected {tuple(shape)}")
-            setattr(self, name, value.detach().to(device="cpu", dtype=dtype).clone())
-

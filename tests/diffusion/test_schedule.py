@@ -9,6 +9,7 @@ import pytest
 import torch
 from scipy.stats import chisquare
 
+from mdd_core.diffusion.importance import TimestepSampler
 from mdd_core.diffusion.schedule import MaskReplaceSchedule, ScheduleConfig, log_onehot
 from mdd_core.errors import CheckpointError
 
@@ -189,25 +190,24 @@ def test_pad_passes_through_and_is_never_sampled(tiny):
     x0 = torch.tensor([[0, 1, 2, 3, K + 1, K + 1]])
     x_t = tiny.q_sample(x0, T - 1, generator=torch.Generator().manual_seed(0))
     assert x_t[0, 4:].tolist() == [K + 1, K + 1]
-    tiny.set_timesteps(T)
     out = tiny.step(torch.log_softmax(torch.randn(1, K, 6, dtype=torch.float64), 1), 2, x_t,
                     generator=torch.Generator().manual_seed(0))
     assert out.prev_sample[0, 4:].tolist() == [K + 1, K + 1]
     assert int(out.prev_sample[0, :4].max()) <= K
 
 
-def test_set_timesteps_is_a_true_stride():
+def test_strided_timesteps_are_a_true_stride():
     s = MaskReplaceSchedule(num_codes=8)
-    assert s.set_timesteps(100).tolist() == list(range(99, -1, -1))
-    assert s.set_timesteps(10).tolist() == [99, 89, 79, 69, 59, 49, 39, 29, 19, 9]
-    assert s.previous_timestep(9) == -1 and s.previous_timestep(99) == 89
-    assert s.set_timesteps(1).tolist() == [99]
-    assert s.previous_timestep(99) == -1
-    steps = s.set_timesteps(7).tolist()
+    assert s.strided_timesteps(100).tolist() == list(range(99, -1, -1))
+    assert s.strided_timesteps(10).tolist() == [99, 89, 79, 69, 59, 49, 39, 29, 19, 9]
+    assert dict(s.timestep_pairs(10))[9] == -1 and dict(s.timestep_pairs(10))[99] == 89
+    assert s.strided_timesteps(1).tolist() == [99]
+    assert s.timestep_pairs(1) == [(99, -1)]
+    steps = s.strided_timesteps(7).tolist()
     assert steps[0] == 99 and len(set(steps)) == 7 and steps == sorted(steps, reverse=True)
     for bad in (0, 101, 2.5, True):
         with pytest.raises(ValueError, match="num_steps"):
-            s.set_timesteps(bad)
+            s.strided_timesteps(bad)
 
 
 def test_strided_sampling_ends_with_codes_and_repeats_with_a_seed():
@@ -217,8 +217,9 @@ def test_strided_sampling_ends_with_codes_and_repeats_with_a_seed():
         gen = torch.Generator().manual_seed(seed)
         x = torch.full((3, 10), 8, dtype=torch.long)
         x[2, 6:] = 9  # PAD
-        for t in s.set_timesteps(4).tolist():
-            x = s.step(torch.log_softmax(torch.randn(3, 8, 10, generator=gen), 1), t, x, generator=gen).prev_sample
+        for t, prev in s.timestep_pairs(4):
+            x = s.step(torch.log_softmax(torch.randn(3, 8, 10, generator=gen), 1), t, x, generator=gen,
+                       prev_t=prev).prev_sample
         return x
 
     a, b = run(0), run(0)
@@ -234,10 +235,10 @@ def test_loss_is_zero_for_a_perfect_prediction_and_positive_otherwise():
     x_t = s.q_sample(x0, t, generator=gen)
     pt = torch.full((4,), 0.01)
     perfect = s.predict_log_x0(log_onehot(x0, 17)[:, :16].double() * 1e3)
-    out = s.training_loss(perfect, x0, x_t, t, pt, update_history=False)
+    out = s.training_loss(perfect, x0, x_t, t, pt)
     assert float(out.vb.abs().max()) < 1e-6
     noisy = s.predict_log_x0(torch.randn(4, 16, 12, generator=gen, dtype=torch.float64))
-    out = s.training_loss(noisy, x0, x_t, t, pt, update_history=False)
+    out = s.training_loss(noisy, x0, x_t, t, pt)
     assert bool((out.vb > 0).all()) and bool((out.aux > 0).all())
 
 
@@ -249,7 +250,7 @@ def test_loss_terms_by_hand(tiny):
     pt = torch.tensor([0.25, 0.5], dtype=torch.float64)
     x_t = tiny.q_sample(x0, t, generator=gen)
     log_hat = random_log_dist(gen, (2, K, 4))
-    out = tiny.training_loss(log_hat, x0, x_t, t, pt, update_history=False)
+    out = tiny.training_loss(log_hat, x0, x_t, t, pt)
 
     mats = raw_one_step(TINY)
     cum = [np.eye(K + 1)]
@@ -293,37 +294,37 @@ def test_padded_positions_do_not_change_the_loss():
     t = torch.tensor([40, 0])
     x_t = s.q_sample(x0, t, generator=gen)
     logits = torch.randn(2, 16, 10, generator=gen, dtype=torch.float64)
-    base = s.training_loss(s.predict_log_x0(logits), x0, x_t, t, torch.ones(2), update_history=False).loss
+    base = s.training_loss(s.predict_log_x0(logits), x0, x_t, t, torch.ones(2)).loss
     logits[0, :, 6:] = torch.randn(16, 4, generator=gen, dtype=torch.float64) * 5
-    changed = s.training_loss(s.predict_log_x0(logits), x0, x_t, t, torch.ones(2), update_history=False).loss
+    changed = s.training_loss(s.predict_log_x0(logits), x0, x_t, t, torch.ones(2)).loss
     assert float(base) == pytest.approx(float(changed), rel=1e-12)
     with pytest.raises(ValueError, match="not MASK"):
         s.training_loss(s.predict_log_x0(logits), torch.full_like(x0, 16), x_t, t, torch.ones(2))
 
 
 def test_importance_sampling_starts_after_warm_up_and_state_round_trips():
-    s = MaskReplaceSchedule(num_codes=8, num_timesteps=4, importance_min_count=2)
+    s = TimestepSampler(4, min_count=2)  # the trainer's statistics, not the schedule's
     gen = torch.Generator().manual_seed(0)
-    _, pt = s.sample_timesteps(16, generator=gen)
+    _, pt = s.sample(16, generator=gen)
     assert torch.allclose(pt, torch.full((16,), 0.25))  # uniform during warm-up
     for _ in range(3):
-        s.update_history(torch.arange(4), torch.tensor([1.0, 1.0, 2.0, 4.0]))
-    t, pt = s.sample_timesteps(2000, generator=gen)
-    weight = torch.sqrt(s.lt_history + 1e-10) + 1e-4
+        s.update(torch.arange(4), torch.tensor([1.0, 1.0, 2.0, 4.0]))
+    t, pt = s.sample(2000, generator=gen)
+    weight = torch.sqrt(s.history + 1e-10) + 1e-4
     weight[0] = weight[1]
     p = (weight / weight.sum()).float()
     assert torch.allclose(pt, p[t])
     assert chisquare(torch.bincount(t, minlength=4).numpy(), p.double().numpy() * 2000).pvalue > 1e-4
     # repeated t in one batch: applied in batch order
-    s.update_history(torch.tensor([3, 3]), torch.tensor([1.0, 2.0]))
+    s.update(torch.tensor([3, 3]), torch.tensor([1.0, 2.0]))
     before = 0.9 * (0.9 * 0.0 + 0.1 * 16) + 0.1 * 16
     before = 0.9 * before + 0.1 * 16
-    assert float(s.lt_history[3]) == pytest.approx(0.9 * (0.9 * before + 0.1 * 1.0) + 0.1 * 4.0)
+    assert float(s.history[3]) == pytest.approx(0.9 * (0.9 * before + 0.1 * 1.0) + 0.1 * 4.0)
     # exact resume
-    other = MaskReplaceSchedule(num_codes=8, num_timesteps=4, importance_min_count=2)
+    other = TimestepSampler(4, min_count=2)
     other.load_state_dict(s.state_dict())
-    a = s.sample_timesteps(8, generator=torch.Generator().manual_seed(1))
-    b = other.sample_timesteps(8, generator=torch.Generator().manual_seed(1))
+    a = s.sample(8, generator=torch.Generator().manual_seed(1))
+    b = other.sample(8, generator=torch.Generator().manual_seed(1))
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
     with pytest.raises(CheckpointError, match="lt_count"):
         other.load_state_dict({"lt_history": torch.zeros(4, dtype=torch.float64)})
