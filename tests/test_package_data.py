@@ -56,7 +56,7 @@ def test_installed_assets_come_first(monkeypatch, tmp_path) -> None:
 
 
 def test_train_eval_config_takes_a_preset_name_or_a_file(tmp_path) -> None:
-    from mdd_core.evaluation.train import _config_file
+    from mdd_core.evaluation.train_options import _config_file
 
     assert _config_file("small") == str(resources.preset_path("small"))
     assert _config_file(str(tmp_path / "mine.json")) == str(tmp_path / "mine.json")

@@ -317,10 +317,10 @@ def test_without_a_val_split_the_last_weights_are_kept(assets, tmp_path):
 
 
 def test_an_interrupted_stage_stops_before_the_export(dataset, assets, tmp_path, monkeypatch, capsys):
-    import mdd_core.evaluation.train as train_module
+    import mdd_core.evaluation.train_stages as stages  # the stages run the shared loop
     from mdd_core.training.loop import FitResult
 
-    monkeypatch.setattr(train_module, "fit", lambda *a, **k: FitResult(7, True, {}, None))
+    monkeypatch.setattr(stages, "fit", lambda *a, **k: FitResult(7, True, {}, None))
     p = argparse.ArgumentParser()
     add_arguments(p)
     args = p.parse_args(["--dataset", str(dataset), "--out", str(tmp_path / "o"), "--word-vectors",
