@@ -130,6 +130,24 @@ def test_fixed_tokens_stay_fixed(pipe):
         pipe(PROMPT, frames=48, fixed_tokens=tokens)
 
 
+def test_interleaved_generations_with_other_step_counts_do_not_disturb_each_other(pipe):
+    """The schedule is shared and stateless: a generation started inside another one's callback, with
+    another number of steps, leaves both results as each gives alone."""
+    outer_alone = pipe(PROMPT, frames=48, samples=2, scale=2.0, steps=2, seed=4)
+    inner_alone = pipe("a person jumps", frames=40, samples=1, scale=1.0, steps=3, seed=5)
+    inner = []
+
+    def generate_again(step: int, total: int) -> None:
+        if step == 1:
+            inner.append(pipe("a person jumps", frames=40, samples=1, scale=1.0, steps=3, seed=5))
+
+    outer = pipe(PROMPT, frames=48, samples=2, scale=2.0, steps=2, seed=4, callback=generate_again)
+    assert len(inner) == 1
+    assert torch.equal(outer.tokens, outer_alone.tokens) and np.array_equal(outer.joints, outer_alone.joints)
+    assert torch.equal(inner[0].tokens, inner_alone.tokens)
+    assert not hasattr(pipe.schedule, "timesteps") and not hasattr(pipe.schedule, "lt_history")
+
+
 def test_progress_callback_and_cancel(pipe):
     seen = []
     pipe(PROMPT, frames=40, steps=4, seed=0, callback=lambda step, total: seen.append((step, total)))
