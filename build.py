@@ -3,6 +3,7 @@
 
     python3 build.py setup            create .venv/ (when missing) and install the project into it
     python3 build.py test [ARGS]      ruff + the whole pytest suite (ARGS go to pytest)
+    python3 build.py test --fast      ruff + the unit lane: the suite without tests marked slow or blender
     python3 build.py demo [ARGS]      generate an animation from a prompt with the embedded default model
     python3 build.py lint             ruff only
     python3 build.py addon            zip the Blender add-on into dist/
@@ -131,6 +132,15 @@ def cmd_lint(_args: list[str]) -> int:
     return subprocess.run([str(python), "-m", "ruff", "check", "."], cwd=ROOT).returncode
 
 
+FAST_LANE = ["-m", "not slow and not blender"]  # pyproject.toml's markers; CI runs the whole suite
+
+
+def pytest_args(args: list[str]) -> list[str]:
+    """``test``'s pytest arguments: ``--fast`` becomes the unit lane's marker filter, the rest go as they are."""
+    rest = [a for a in args if a != "--fast"]
+    return ["-q", *(FAST_LANE if len(rest) != len(args) else []), *rest]
+
+
 def cmd_test(args: list[str]) -> int:
     python = ensure_venv()
     code = cmd_lint([])
@@ -138,7 +148,7 @@ def cmd_test(args: list[str]) -> int:
         log("ruff found problems (see above)")
         return code
     env = dict(os.environ, PYTHONHASHSEED="0", HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1")
-    return subprocess.run([str(python), "-m", "pytest", "-q", *args], cwd=ROOT, env=env).returncode
+    return subprocess.run([str(python), "-m", "pytest", *pytest_args(args)], cwd=ROOT, env=env).returncode
 
 
 def cmd_demo(args: list[str]) -> int:

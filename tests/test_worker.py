@@ -232,6 +232,7 @@ def test_generate_round_trip_matches_the_pipeline_then_shutdown(worker, tiny_mod
     assert not path.parent.exists()  # the results folder goes with the worker
 
 
+@pytest.mark.slow  # ~5 s: worker processes started and killed
 def test_sigterm_removes_the_results_folder_and_stale_ones_go_at_the_next_start(workers, tiny_model, tmp_path):
     import signal
 

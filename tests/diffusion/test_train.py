@@ -261,6 +261,7 @@ with ddp.session("cpu") as info:
 """
 
 
+@pytest.mark.slow  # ~8 s: two torchrun-like subprocesses
 def test_two_gloo_processes_agree(work, encoder, tmp_path):
     """torchrun's environment, 2 CPU processes: same weights and importance statistics on both ranks."""
     import os

@@ -59,6 +59,7 @@ def test_r_precision_drops_the_remainder_like_drop_last(data):
         M.r_precision(text[:31], motion[:31])
 
 
+@pytest.mark.slow  # ~12 s: the reference FID on large feature sets
 def test_fid_matches_reference(data, expected):
     ref = expected["float64"]
     real, gen = data["motion_embeddings"], data["generated_embeddings"]

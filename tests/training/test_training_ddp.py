@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from training_helpers import states_equal
 
@@ -38,6 +39,7 @@ def _launch(out, rank, world, port):
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
 
 
+@pytest.mark.slow  # ~10 s: three subprocess runs
 def test_two_gloo_ranks_agree_with_each_other_and_with_one_process(tmp_path):
     port = _free_port()
     procs = [_launch(tmp_path / "ddp", r, 2, port) for r in range(2)] + [_launch(tmp_path / "single", 0, 1, port)]

@@ -69,6 +69,7 @@ def test_loader_workers_give_the_same_run(tmp_path):
     assert states_equal(plain.state_dict(), workers.state_dict()) == []
 
 
+@pytest.mark.slow  # 2-4 s: torch.compile's first compile of the step
 def test_compile_and_tf32_options(tmp_path):
     seen = []
     inner = make_loss_fn()

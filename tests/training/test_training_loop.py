@@ -122,6 +122,7 @@ def _worker(out, *extra):
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
 
 
+@pytest.mark.slow  # ~28 s: subprocess runs killed and restarted
 def test_sigkill_loses_nothing_beyond_the_last_checkpoint(tmp_path):
     args = ["--steps", "30", "--ckpt-every", "5", "--sleep", "0.04"]
     straight = _worker(tmp_path / "straight", *args)
