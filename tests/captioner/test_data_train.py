@@ -40,6 +40,7 @@ def _opts(frames_dir, dataset_dir, **kw):
     return CaptionTrainOptions(**{**base, **kw})
 
 
+@pytest.mark.slow  # three training runs, ~4 s
 def test_train_writes_a_loadable_captioner_and_resumes_exactly(frames_dir, dataset_dir, tmp_path):
     straight = tmp_path / "straight"
     summary = train_captioner(_opts(frames_dir, dataset_dir), straight, progress=False)

@@ -188,6 +188,7 @@ def test_movement_loss_terms():
 # -- training -------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # the `trained` fixture: a 14-epoch run, 5-7 s
 def test_both_stages_reduce_their_validation_loss(trained):
     out, summary = trained
     movement = [r["val_loss"] for r in read_metrics(out / "movement" / "metrics.jsonl") if "val_loss" in r]
@@ -202,6 +203,7 @@ def test_both_stages_reduce_their_validation_loss(trained):
     assert 0.0 <= test["top1"] <= test["top2"] <= test["top3"] <= 1.0
 
 
+@pytest.mark.slow  # the `trained` fixture
 def test_trained_matching_beats_chance_on_the_validation_split(trained):
     out, summary = trained
     finest = summary["finest"]
@@ -209,6 +211,7 @@ def test_trained_matching_beats_chance_on_the_validation_split(trained):
     assert finest["val_top3"] > 3 / 8 + 0.2
 
 
+@pytest.mark.slow  # the `trained` fixture
 def test_bundle_holds_everything_scoring_needs(trained, dataset):
     out, summary = trained
     bundle = load_evaluator_bundle(out / "evaluator")
@@ -244,6 +247,7 @@ def test_save_load_gives_identical_embeddings(dataset, assets, tmp_path):
     assert matching_scores(ev, [batch]) == matching_scores(loaded.evaluator, [batch])
 
 
+@pytest.mark.slow  # three runs of both stages, ~4 s
 def test_resume_continues_exactly(dataset, assets, tmp_path):
     out = tmp_path / "split"
     whole = tmp_path / "whole"

@@ -4,6 +4,8 @@ import pickle
 import random
 import time
 
+import pytest
+
 from mdd_core.errors import CheckpointError
 from mdd_core.evaluation.words import restricted_pickle_load
 
@@ -34,6 +36,7 @@ def _mutate(data: bytes, rng: random.Random) -> bytes:
     return bytes(b)
 
 
+@pytest.mark.slow  # thousands of mutated pickles, 1-5 s
 def test_mutated_pickles_load_or_give_one_line_errors(tmp_path):
     rng = random.Random(0)
     path = tmp_path / "our_vab_words.pkl"
