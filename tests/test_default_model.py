@@ -40,3 +40,22 @@ def test_generates_plausible_motion_at_the_requested_length(pipe: MDDPipeline) -
     assert speed.max() < 12.0  # m/s: no teleporting root
     again = pipe("a person walks forward", frames=80, samples=2, steps=10, seed=0)
     np.testing.assert_array_equal(again.tokens, out.tokens)
+
+
+# Tokens the shipped model gives for fixed prompts and seed (48 frames = 12 tokens, 10 steps, the model's default
+# guidance), recorded on CPU with one and two torch threads alike. A model that loads but is broken (weights
+# shuffled, a part swapped, the sampler changed) gives other tokens. When the default model is retrained or
+# the sampler deliberately changes, regenerate them with:
+#   .venv/bin/python -c "from mdd_core.pipeline import MDDPipeline; p = MDDPipeline.from_pretrained();
+#   [print(repr(s), p(s, frames=48, steps=10, seed=0, output_type='tokens').tokens[0].tolist()) for s in PINNED]"
+# (PINNED's prompts) and paste them here.
+PINNED = {
+    "a person walks forward": [323, 193, 403, 403, 109, 193, 323, 403, 178, 403, 403, 323],
+    "a person jumps up and down": [448, 16, 16, 16, 29, 433, 433, 247, 433, 508, 453, 449],
+}
+
+
+@pytest.mark.parametrize("prompt", sorted(PINNED))
+def test_pinned_tokens_for_fixed_prompts_and_seed(pipe: MDDPipeline, prompt: str) -> None:
+    out = pipe(prompt, frames=48, samples=1, steps=10, seed=0, output_type="tokens")
+    assert out.tokens[0].tolist() == PINNED[prompt]
