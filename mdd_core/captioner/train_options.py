@@ -60,6 +60,7 @@ class CaptionTrainOptions(ConfigBase):
 
 
 def check_out(opts: CaptionTrainOptions, out: Path, resume: bool) -> None:
+    """Write ``OUT/options.json``; a resume must match the saved options (but ``steps`` and ``ckpt_every``)."""
     saved = out / "options.json"
     if resume and saved.is_file():
         old, new = CaptionTrainOptions.load(saved).to_dict(), opts.to_dict()

@@ -37,8 +37,9 @@ def _steps(epochs: float, per_epoch: int) -> int:
 
 
 def train_movement(opts: TrainEvalOptions, folder: HumanML3DFolder, mean: np.ndarray, std: np.ndarray,
-                    auto: MovementAutoencoder, out: Path, info: ddp.DistInfo, progress: bool,
-                    resume_intact: bool = False) -> FitResult:
+                   auto: MovementAutoencoder, out: Path, info: ddp.DistInfo, progress: bool,
+                   resume_intact: bool = False) -> FitResult:
+    """Stage 1 in ``out``: the movement autoencoder on every train window (always resumes what is there)."""
     windows = load_windows(folder, "train", mean, std, opts.window)
     if len(windows) == 0:
         raise DatasetError(f"{folder.root}: no train clip has {opts.window} frames")
@@ -69,8 +70,10 @@ def train_movement(opts: TrainEvalOptions, folder: HumanML3DFolder, mean: np.nda
 
 
 def train_matching(opts: TrainEvalOptions, splits: dict[str, MatchingSet], words: WordVectorizer,
-                    evaluator: MotionTextEvaluator, out: Path, info: ddp.DistInfo, progress: bool,
-                    resume_intact: bool = False) -> dict:
+                   evaluator: MotionTextEvaluator, out: Path, info: ddp.DistInfo, progress: bool,
+                   resume_intact: bool = False) -> dict:
+    """Stage 2 in ``out``: the text and motion encoders by contrastive matching, keeping ``out/finest``; returns
+    the stage's summary (or ``interrupted``)."""
     train, bs = splits["train"], opts.batch_size
     per_epoch = max(1, len(train) // bs)
     sampler = EpochSampler(len(train), bs, opts.seed)
