@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import tempfile
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 import bpy
@@ -103,6 +104,23 @@ def key_generated(context: bpy.types.Context, request: Request, joints: np.ndarr
     return message
 
 
+def _run_blocking(op: bpy.types.Operator, context: bpy.types.Context,
+                  make_request: Callable[[], tuple[Request, str | None]]) -> set[str]:
+    """Generate or edit to the end, then key: ``make_request()`` gives the request and the armature to key onto
+    (None: the panel's target). One report; a cancel is a warning, an expected failure an error."""
+    try:
+        request, target = make_request()
+        model_dir, device, python = _backend(context)
+        joints = find_generate_fn(model_dir, device, worker_python=python)(request, None)
+        op.report({"INFO"}, key_generated(context, request, joints, report=op.report, target=target))
+    except GenerationCancelled as err:
+        op.report({"WARNING"}, str(err))
+        return {"CANCELLED"}
+    except _EXPECTED as err:
+        return _fail(op, err)
+    return {"FINISHED"}
+
+
 class MDD_OT_generate(bpy.types.Operator):
     """Generate motions from the prompt or the timeline; each sample gets its own action and NLA track"""
 
@@ -119,18 +137,7 @@ class MDD_OT_generate(bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         """Blocking: background mode and scripts. In process when torch and mdd_core import here, else the worker."""
-        request = settings_request(context)
-        model_dir, device, python = _backend(context)
-        try:
-            request.check()
-            joints = find_generate_fn(model_dir, device, worker_python=python)(request, None)
-            self.report({"INFO"}, key_generated(context, request, joints, report=self.report))
-        except GenerationCancelled as err:
-            self.report({"WARNING"}, str(err))
-            return {"CANCELLED"}
-        except _EXPECTED as err:
-            return _fail(self, err)
-        return {"FINISHED"}
+        return _run_blocking(self, context, lambda: (settings_request(context).check(), None))
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         """Non-blocking (the UI): a worker job, a modal timer, progress; Esc or Cancel stops it."""
@@ -225,18 +232,7 @@ class MDD_OT_edit(bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         """Blocking (background mode, scripts): in process when torch and mdd_core import here, else the worker."""
-        try:
-            request = edit_request(context, self.kind)
-            target = context.scene.mdd.target.name
-            model_dir, device, python = _backend(context)
-            joints = find_generate_fn(model_dir, device, worker_python=python)(request, None)
-            self.report({"INFO"}, key_generated(context, request, joints, report=self.report, target=target))
-        except GenerationCancelled as err:
-            self.report({"WARNING"}, str(err))
-            return {"CANCELLED"}
-        except _EXPECTED as err:
-            return _fail(self, err)
-        return {"FINISHED"}
+        return _run_blocking(self, context, lambda: (edit_request(context, self.kind), context.scene.mdd.target.name))
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         """Non-blocking (the UI): the worker's edit command through Generate's modal machinery."""

@@ -209,7 +209,6 @@ class Worker:
     # -- one request --------------------------------------------------------------------
 
     def _generate(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
-        from mdd_core.pipeline import cached_pipeline
         from mdd_core.request import GenerationRequest
         from mdd_core.timeline import run_request
 
@@ -219,20 +218,8 @@ class Worker:
         if not isinstance(msg.get("request"), dict):
             raise ValueError("generate: 'request' (a GenerationRequest as JSON: segments, samples, ...) is required")
         request = GenerationRequest.from_json(msg["request"])
-        if is_cancelled():
-            raise GenerationCancelled(f"request {msg.get('id')!r} cancelled")
-        pipe = cached_pipeline(msg.get("model"), msg.get("device") or "cpu")
-        if is_cancelled():
-            raise GenerationCancelled(f"request {msg.get('id')!r} cancelled")
+        out = self._on_pipeline(msg, is_cancelled, lambda pipe, progress: run_request(pipe, request, progress))
         request_id = msg.get("id")
-
-        def progress(step: int, total: int) -> bool:
-            if is_cancelled():
-                return False
-            self.emit({"event": "progress", "id": request_id, "step": step, "total": total})
-            return True
-
-        out = run_request(pipe, request, callback=progress)
         n = len(out)
         path = self._save(joints=out.joints, features=out.features, lengths=np.full(n, out.total_frames, np.int64),
                           fps=np.float32(out.fps), segment_starts=np.array(out.segment_starts, np.int64),
@@ -242,18 +229,12 @@ class Worker:
         self.emit({"event": "result", "id": request_id, "path": str(path), "seed": out.seed, "samples": n,
                    "frames": out.total_frames, "segments": len(out.segments), "windows": len(out.windows)})  # fmt: skip
 
-    def _edit(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
-        from mdd_core.edit_plan import EditRequest
-        from mdd_core.editing import read_motion, run_edit
+    def _on_pipeline(self, msg: dict[str, Any], is_cancelled: Callable[[], bool],
+                     run: Callable[[Any, Callable[[int, int], bool]], Any]) -> Any:
+        """``run(pipe, progress)`` on the cached pipeline of ``msg``'s model and device, emitting progress
+        events; a cancel before or while the model loads, or at any step, raises GenerationCancelled."""
         from mdd_core.pipeline import cached_pipeline
 
-        unknown = sorted(set(msg) - EDIT_FIELDS)
-        if unknown:
-            raise ValueError(f"edit: unknown fields {unknown}; expected {sorted(EDIT_FIELDS)}")
-        path = msg.get("joints")
-        if not isinstance(path, str) or not path.lower().endswith(".npy"):
-            raise ValueError("edit: 'joints' (the path of a .npy file of joints (T, 22, 3)) is required")
-        request = EditRequest.from_json(msg.get("request"), read_motion(path))
         if is_cancelled():
             raise GenerationCancelled(f"request {msg.get('id')!r} cancelled")
         pipe = cached_pipeline(msg.get("model"), msg.get("device") or "cpu")
@@ -267,7 +248,21 @@ class Worker:
             self.emit({"event": "progress", "id": request_id, "step": step, "total": total})
             return True
 
-        out = run_edit(pipe, request, callback=progress)
+        return run(pipe, progress)
+
+    def _edit(self, msg: dict[str, Any], is_cancelled: Callable[[], bool]) -> None:
+        from mdd_core.edit_plan import EditRequest
+        from mdd_core.editing import read_motion, run_edit
+
+        unknown = sorted(set(msg) - EDIT_FIELDS)
+        if unknown:
+            raise ValueError(f"edit: unknown fields {unknown}; expected {sorted(EDIT_FIELDS)}")
+        path = msg.get("joints")
+        if not isinstance(path, str) or not path.lower().endswith(".npy"):
+            raise ValueError("edit: 'joints' (the path of a .npy file of joints (T, 22, 3)) is required")
+        request = EditRequest.from_json(msg.get("request"), read_motion(path))
+        out = self._on_pipeline(msg, is_cancelled, lambda pipe, progress: run_edit(pipe, request, callback=progress))
+        request_id = msg.get("id")
         n, frames = len(out), out.total_frames
         segment = out.segments[0]
         path = self._save(joints=out.joints, lengths=np.full(n, frames, np.int64), fps=np.float32(out.fps),
