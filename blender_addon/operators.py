@@ -121,7 +121,31 @@ def _run_blocking(op: bpy.types.Operator, context: bpy.types.Context,
     return {"FINISHED"}
 
 
-class MDD_OT_generate(bpy.types.Operator):
+class _ModalJob:
+    """The modal half of Generate and Edit: a worker job advanced by a timer, Blender's progress bar, Esc."""
+
+    def _start_modal(self, context: bpy.types.Context,
+                     make_request: Callable[[], tuple[Request, str | None]]) -> set[str]:
+        model_dir, device, python = _backend(context)
+        try:
+            request, target = make_request()
+            job = start_job(request, model_dir, device, python)
+        except _EXPECTED as err:
+            return _fail(self, err)
+        done = functools.partial(_done, request=request, report=self.report, target=target)
+        self._run = modal.ModalGeneration(job, done, report=self.report, progress=modal.BlenderProgress(context),
+                                          expected=_EXPECTED)  # fmt: skip
+        context.window_manager.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        return self._run.step(context, event.type)
+
+    def cancel(self, context: bpy.types.Context) -> None:
+        self._run.close()  # Blender ended the operator (file load, window closed)
+
+
+class MDD_OT_generate(_ModalJob, bpy.types.Operator):
     """Generate motions from the prompt or the timeline; each sample gets its own action and NLA track"""
 
     bl_idname = "mdd.generate"
@@ -143,23 +167,7 @@ class MDD_OT_generate(bpy.types.Operator):
         """Non-blocking (the UI): a worker job, a modal timer, progress; Esc or Cancel stops it."""
         if bpy.app.background:
             return self.execute(context)
-        request = settings_request(context)
-        model_dir, device, python = _backend(context)
-        try:
-            job = start_job(request, model_dir, device, python)
-        except _EXPECTED as err:
-            return _fail(self, err)
-        done = functools.partial(_done, request=request, report=self.report)
-        self._run = modal.ModalGeneration(job, done, report=self.report, progress=modal.BlenderProgress(context),
-                                          expected=_EXPECTED)  # fmt: skip
-        context.window_manager.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        return self._run.step(context, event.type)
-
-    def cancel(self, context: bpy.types.Context) -> None:
-        self._run.close()  # Blender ended the operator (file load, window closed)
+        return self._start_modal(context, lambda: (settings_request(context), None))
 
 
 def _done(context: bpy.types.Context, joints: np.ndarray, *, request: Request, report,
@@ -210,7 +218,7 @@ def edit_request(context: bpy.types.Context, kind: str) -> EditRequest:
         raise ValueError(f"{where}: {err}") from None
 
 
-class MDD_OT_edit(bpy.types.Operator):
+class MDD_OT_edit(_ModalJob, bpy.types.Operator):
     """Regenerate the preview range (or the scene range) of the shown sample from the edit prompt, or extend it;
     the result is a new sample on the same armature"""
 
@@ -238,23 +246,7 @@ class MDD_OT_edit(bpy.types.Operator):
         """Non-blocking (the UI): the worker's edit command through Generate's modal machinery."""
         if bpy.app.background:
             return self.execute(context)
-        model_dir, device, python = _backend(context)
-        try:
-            request = edit_request(context, self.kind)
-            job = start_job(request, model_dir, device, python)
-        except _EXPECTED as err:
-            return _fail(self, err)
-        done = functools.partial(_done, request=request, report=self.report, target=context.scene.mdd.target.name)
-        self._run = modal.ModalGeneration(job, done, report=self.report, progress=modal.BlenderProgress(context),
-                                          expected=_EXPECTED)  # fmt: skip
-        context.window_manager.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        return self._run.step(context, event.type)
-
-    def cancel(self, context: bpy.types.Context) -> None:
-        self._run.close()
+        return self._start_modal(context, lambda: (edit_request(context, self.kind), context.scene.mdd.target.name))
 
 
 class MDD_OT_cancel_generate(bpy.types.Operator):

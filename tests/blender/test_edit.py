@@ -320,7 +320,8 @@ def test_invoke_runs_the_edit_modal_through_the_worker(addon, tiny_model, monkey
     monkeypatch.setattr(modal, "BlenderProgress", lambda context: rec)
     context = types.SimpleNamespace(scene=addon, preferences=bpy.context.preferences,
                                     window_manager=types.SimpleNamespace(modal_handler_add=handlers.append))
-    op = types.SimpleNamespace(kind="RANGE", report=rec.report)
+    op = type("Op", (operators._ModalJob,), {})()  # the operator's own methods, without Blender's registration
+    op.kind, op.report = "RANGE", rec.report
     before = len(bpy.data.actions)
     request = operators.edit_request(bpy.context, "RANGE")  # what invoke sends: the source sample's edit
     assert operators.MDD_OT_edit.invoke(op, context, None) == {"RUNNING_MODAL"} and handlers == [op]
