@@ -4,8 +4,10 @@ The mapping (SMPL joint -> bone) comes from a preset (Mixamo, Rigify metarig nam
 the user; ``retarget_math.check_mapping`` names whatever is missing. The target keeps
 its proportions: rotations follow the motion, the root path is scaled by leg length, the
 motion is placed upright in world space whatever the object's transform (``placement``), and
-feet in contact are pinned (``retarget_math``). Keys, actions, NLA tracks and the
-undo-on-failure are those of ``keying.write_motion``; only the pelvis gets location keys.
+feet in contact are pinned (``retarget_math``). A rig without some spine bones or the collars
+(``sparse_rig.OPTIONAL_JOINTS``) takes the same path with those joints virtual (``sparse_rig``).
+Keys, actions, NLA tracks and the undo-on-failure are those of ``keying.write_motion``; only the
+pelvis gets location keys.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from . import control_rig as cr
 from . import placement
 from . import posemath as pm
 from . import retarget_math as rm
+from . import sparse_rig as sr
 from .keying import KeyedMotion, SolvedMotion, key_motion, write_motion
 from .rig import is_smpl_rig
 
@@ -58,6 +61,17 @@ def mapped_rest_pose(obj: bpy.types.Object, mapping: Mapping[str, str]) -> pm.Re
     return pm.RestPose(heads, rots)
 
 
+def _target_rest(obj: bpy.types.Object, mapping: Mapping[str, str]) -> tuple[pm.RestPose, dict[str, str],
+                                                                                tuple[str, ...]]:  # fmt: skip
+    """(rest, SMPL joint -> bone, virtual joints) for a retarget onto ``obj``: ``mapped_rest_pose`` when every
+    joint is mapped, else ``sparse_rig``'s when only ``sparse_rig.OPTIONAL_JOINTS`` are missing; ValueError
+    naming the missing required joints otherwise. Touches nothing."""
+    if all(mapping.get(j) for j in pm.JOINT_NAMES):
+        return mapped_rest_pose(obj, mapping), dict(mapping), ()
+    full, virtual = sr.sparse_mapping(obj, mapping)
+    return sr.sparse_rest_pose(obj, full, virtual), full, virtual
+
+
 def retarget_motion(
     obj: bpy.types.Object,
     joints: np.ndarray,
@@ -79,13 +93,16 @@ def retarget_motion(
     (T, 4) bool, [L ankle, L toe, R ankle, R toe], e.g. the model's ``retarget_math.contacts_from_features``;
     or (..., 2): the ankles; kept where that joint is low, ``retarget_math.grounded``) says where, else
     ``retarget_math.foot_contacts`` finds them in the motion.
+    A rig that lacks one or two spine bones or the collars is keyed through virtual joints (``sparse_rig``;
+    foot lock, contacts and ``in_place`` as for any rig); ``report`` gets one INFO line naming them and the
+    actions' ``mdd_virtual_joints`` lists them. Any other unmapped joint is a ValueError naming it.
     On any error the scene is left as it was.
     """
     if mapping is None:
         _, mapping = guess_mapping(obj)
     if not name.strip():
         raise ValueError("name: must not be empty (actions are named after the prompt)")
-    rest = mapped_rest_pose(obj, mapping)
+    rest, mapping, virtual = _target_rest(obj, mapping)
     joints = source = pm.check_joints(joints)
     if in_place:
         joints = pm.in_place(joints)
@@ -112,15 +129,22 @@ def retarget_motion(
         rests = np.array([np.array(obj.data.bones[c.bone].matrix_local) for c in specs])
         pose = cr.control_channels(cr.body_transforms(positions, rest), rests, specs)
         solved = SolvedMotion(pose, no_locations, tuple(c.bone for c in specs))
+    elif virtual:  # only the real bones are keyed
+        specs = ()
+        pose, real = sr.solve_sparse(positions, rest, virtual)
+        solved = SolvedMotion(pose, no_locations, tuple(mapping[pm.JOINT_NAMES[j]] for j in real))
     else:
         specs = ()
         pose = pm.solve_pose(positions, rest)
         solved = SolvedMotion(pose, no_locations, tuple(mapping[j] for j in pm.JOINT_NAMES))
-    meta = {"root_scale": scale, **(metadata or {})}
+    meta = {"root_scale": scale, **({"virtual_joints": ", ".join(virtual)} if virtual else {}), **(metadata or {})}
     keyed = write_motion(obj, solved, name=name, scene=scene, active=active, metadata=meta, report=report,
                          joints=source)  # fmt: skip
     if specs:
         _set_switches(obj, cr.RIGIFY_SWITCHES)
+    if virtual and report is not None:
+        report({"INFO"}, f"{obj.name!r} has no bones for {', '.join(virtual)}: retargeted with those as virtual "
+                         "joints (no bone: their bend is not keyed)")  # fmt: skip
     return keyed
 
 
@@ -148,11 +172,12 @@ def motion_keyer(*, mapping: Mapping[str, str] | None = None, foot_lock: bool = 
 
 def check_target(obj: bpy.types.Object, mapping: Mapping[str, str] | None = None) -> str:
     """'SMPL22' or the preset/'CUSTOM' a retarget onto ``obj`` would use; ValueError (naming the missing joints)
-    when ``motion_keyer`` could not key it. Touches nothing, so callers check before a long generation."""
+    when ``motion_keyer`` could not key it (a rig with virtual joints, ``sparse_rig``, can be keyed). Touches
+    nothing, so callers check before a long generation."""
     if is_smpl_rig(obj):
         return "SMPL22"
     preset = "CUSTOM"
     if mapping is None:
         preset, mapping = guess_mapping(obj)
-    mapped_rest_pose(obj, mapping)
+    _target_rest(obj, mapping)
     return preset

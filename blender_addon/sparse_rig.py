@@ -2,7 +2,7 @@
 
 Many real characters lack a bone for some SMPL joints: GDQuest's Mannequiny has two spine
 bones, Khronos' RiggedFigure and CesiumMan have two and no collars. ``retarget.retarget_motion``
-refuses them (every joint needs a bone). Here the missing joints become *virtual*: they get a
+keys them through here (its mapping misses only these joints). Here the missing joints become *virtual*: they get a
 rest position on the target (a spine joint between its neighbours, a collar half-way from the
 chest to the shoulder), the motion is solved on the completed 22-joint rest as usual, and only
 the real bones are keyed. A real bone whose SMPL parent is virtual takes its rotation relative to
@@ -14,8 +14,9 @@ the shoulder hangs where the rig's chest puts it.
 
 The spine is read from the rig's hierarchy: the bones between the pelvis's and the neck's bones;
 with two, the lower is spine1 and the upper (where the neck and arms hang) spine3; with one, it is
-spine1 (spine2 and spine3 virtual, between it and the neck). Entry point: ``retarget_sparse``;
-``sparse_mapping`` says what would be virtual.
+spine1 (spine2 and spine3 virtual, between it and the neck). ``sparse_mapping`` says what would be
+virtual, ``sparse_rest_pose`` and ``solve_sparse`` are the steps ``retarget.retarget_motion`` takes here (foot
+lock, contacts and ``in_place`` as for any rig); ``retarget_sparse`` is ``retarget_motion`` itself.
 """
 
 from __future__ import annotations
@@ -25,12 +26,10 @@ from collections.abc import Callable, Mapping
 import bpy
 import numpy as np
 
-from . import placement
 from . import posemath as pm
-from . import retarget_math as rm
-from .keying import KeyedMotion, SolvedMotion, write_motion
+from .keying import KeyedMotion
 
-__all__ = ["OPTIONAL_JOINTS", "sparse_mapping", "sparse_rest_pose", "retarget_sparse"]
+__all__ = ["OPTIONAL_JOINTS", "sparse_mapping", "sparse_rest_pose", "solve_sparse", "retarget_sparse"]
 
 OPTIONAL_JOINTS = ("spine1", "spine2", "spine3", "L_collar", "R_collar")
 _COLLAR_AT = 0.5  # a virtual collar's head: this far from spine3's head toward the shoulder's
@@ -140,7 +139,8 @@ def sparse_rest_pose(obj: bpy.types.Object, mapping: Mapping[str, str], virtual:
     return pm.RestPose(heads, rots)
 
 
-def _solve(positions: np.ndarray, rest: pm.RestPose, virtual: tuple[str, ...]) -> tuple[pm.PoseChannels, list[int]]:
+def solve_sparse(positions: np.ndarray, rest: pm.RestPose,
+                 virtual: tuple[str, ...]) -> tuple[pm.PoseChannels, list[int]]:  # fmt: skip
     """Channels of the real joints (pelvis first), rotations relative to each joint's real parent.
 
     A real joint whose primary child is virtual (spine1 under a virtual spine2) is swung so that its next real
@@ -188,30 +188,12 @@ def retarget_sparse(
     metadata: dict[str, object] | None = None,
     report: Callable[..., object] | None = None,
 ) -> KeyedMotion:
-    """``retarget.retarget_motion`` for a rig that lacks some of ``OPTIONAL_JOINTS`` (see the module's doc).
+    """``retarget.retarget_motion``, which keys a rig that lacks some of ``OPTIONAL_JOINTS`` through here.
 
     ``mapping=None`` uses the best-matching preset. The keys, actions and NLA tracks are those of
     ``keying.write_motion``; the action's ``mdd_virtual_joints`` lists the joints that had no bone.
     """
-    from .retarget import guess_mapping
+    from .retarget import retarget_motion
 
-    if mapping is None:
-        _, mapping = guess_mapping(obj)
-    if not name.strip():
-        raise ValueError("name: must not be empty (actions are named after the prompt)")
-    full, virtual = sparse_mapping(obj, mapping)
-    rest = sparse_rest_pose(obj, full, virtual)
-    joints = pm.check_joints(joints)
-    matrix_world = np.array(obj.matrix_world)
-    scale = placement.leg_scale(rest.heads, matrix_world, joints)
-    motion = placement.armature_motion(joints, matrix_world, rest.heads, scale=scale)
-    contacts = rm.foot_contacts(joints, toes=True) if foot_lock else None  # as retarget_motion without contacts
-    lin = matrix_world[:3, :3]
-    floor = (lin.T @ np.array([0.0, 0.0, 1.0]), np.linalg.solve(lin, [0.0, 0.0, 1.0]))
-    positions = rm.retarget_positions(motion, rest, root_scale=1.0, contacts=contacts, floor=floor)
-    pose, real = _solve(positions, rest, virtual)
-    no_locations: list[list[int]] = [[] for _ in range(len(joints))]
-    solved = SolvedMotion(pose, no_locations, tuple(full[pm.JOINT_NAMES[j]] for j in real))
-    meta = {"root_scale": scale, "virtual_joints": ", ".join(virtual), **(metadata or {})}
-    return write_motion(obj, solved, name=name, scene=scene, active=active, metadata=meta, report=report,
-                        joints=joints)  # fmt: skip
+    return retarget_motion(obj, joints, name=name, mapping=mapping, foot_lock=foot_lock, scene=scene, active=active,
+                           metadata=metadata, report=report)  # fmt: skip

@@ -29,7 +29,7 @@ class Character:
     sha256: str
     preset: str  # what guess_mapping finds
     note: str
-    missing: tuple[str, ...] = ()  # SMPL joints the rig has no bone for (then the retarget refuses it)
+    missing: tuple[str, ...] = ()  # SMPL joints the rig has no bone for (virtual joints, sparse_rig)
 
 
 CHARACTERS: tuple[Character, ...] = (
@@ -45,7 +45,7 @@ CHARACTERS: tuple[Character, ...] = (
         "8005cc2ab9221ad605be2d1cbb89eea894583e72bd5f50a5fbe40243a64f0493",
         "UNREAL",
         "GDQuest's Mannequiny 0.3.0 (CC BY 4.0): Unreal-style names with '.l' sides, two spine bones "
-        "(spine_01, spine_02: no third), so 21 of 22 joints map and the retarget refuses it",
+        "(spine_01, spine_02: no third), so 21 of 22 joints map; spine2 is virtual (sparse_rig)",
         missing=("spine3",),
     ),
 )  # fmt: skip

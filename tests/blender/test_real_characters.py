@@ -80,18 +80,20 @@ def test_male_base_mesh_skin_moves_with_the_rig(bpy_scene):
 
 def test_mannequiny_maps_by_unreal_names_but_lacks_a_spine_bone(bpy_scene):
     """GDQuest's Mannequiny: UE-style names (``clavicle.l``) map 21 joints; with two spine bones the retarget
-    refuses it, naming the joint, and leaves its own animation as it was."""
+    keys it through a virtual spine2 and says so in one INFO line."""
     obj = _load("mannequiny")
     preset, mapping = retarget.guess_mapping(obj)
     assert preset == "UNREAL" and len(mapping) == 21
     assert sorted(set(pm.JOINT_NAMES) - set(mapping)) == list(BY_KEY["mannequiny"].missing) == ["spine3"]
     assert mapping["L_collar"] == "clavicle.l" and mapping["spine2"] == "spine_02"
-    actions = len(bpy.data.actions)
-    action = obj.animation_data.action if obj.animation_data else None
-    with pytest.raises(ValueError, match=r"^bone mapping: unmapped required bones: spine3$"):
-        retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="walk")
-    assert len(bpy.data.actions) == actions
-    assert (obj.animation_data.action if obj.animation_data else None) == action
+    assert retarget.check_target(obj) == "UNREAL"
+    reports = []
+    keyed = retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="walk",
+                                     report=lambda level, msg: reports.append((level, msg)))  # fmt: skip
+    assert keyed.actions[0]["mdd_virtual_joints"] == "spine2"
+    assert [m for level, m in reports if "virtual" in m] == [
+        f"{obj.name!r} has no bones for spine2: retargeted with those as virtual joints (no bone: their bend is "
+        "not keyed)"]  # fmt: skip
 
 
 @pytest.mark.parametrize("side", ["_l", ".l", "_L", ".L"])
@@ -193,8 +195,7 @@ def test_sparse_retarget_without_spine_bones_or_collars(bpy_scene, drop):
 
     obj = rc.rig_without(drop)
     preset, mapping = retarget.guess_mapping(obj)
-    with pytest.raises(ValueError, match="unmapped required bones"):
-        retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="walk")
+    assert retarget.check_target(obj) == preset == "MIXAMO"  # retarget_motion keys it through sparse_rig
     full, virtual = sparse_rig.sparse_mapping(obj, mapping)
     assert set(virtual) == set(drop)
     joints = fixture_motion("upstream_012314")
