@@ -337,3 +337,31 @@ def test_invoke_runs_the_edit_modal_through_the_worker(addon, tiny_model, monkey
     assert modal.active() is None and rec.ended == 1
     np.testing.assert_allclose(source_joints(obj.animation_data.action), _expected(tiny_model, request)[0],
                                rtol=0, atol=1e-5)  # fmt: skip
+
+
+MOCAP = Path(__file__).resolve().parents[1] / "data" / "mocap"
+
+
+@pytest.mark.parametrize("clip", ["cmu/bvh_max/131_01.bvh.xz", "foreign/bvh_matlab_optitrack_louise.bvh.xz"],
+                         ids=["cmu_131_01", "optitrack_arena"])
+def test_an_imported_real_clip_is_edited_keeping_its_frames(addon, tmp_path, clip):
+    """A real take (a CMU BVH, an OptiTrack Arena BVH) read by the mocap importer, keyed with Import Joints,
+    then Regenerate Range: the frames before the range are the take's own, those after it move rigidly."""
+    from mdd_core.editing import read_motion
+
+    take = read_motion(MOCAP / clip)
+    path = tmp_path / "take.npy"
+    np.save(path, take)
+    assert bpy.ops.mdd.import_joints(filepath=str(path)) == {"FINISHED"}
+    s = addon.mdd
+    obj = s.target
+    assert np.array_equal(source_joints(obj.animation_data.action), take)  # stored exactly on import
+    heads = evaluated_joints(obj, np.arange(1, len(take) + 1))
+    s.edit_prompt, s.seed = EDIT, 7
+    _preview(addon, 21, 52)  # motion frames 20..51
+    assert bpy.ops.mdd.edit(kind="RANGE") == {"FINISHED"}
+    edited = obj.animation_data.action
+    assert np.array_equal(source_joints(edited)[:20], take[:20])
+    new_heads = evaluated_joints(obj, np.arange(1, len(take) + 1))
+    np.testing.assert_allclose(new_heads[:20], heads[:20], rtol=0, atol=5e-5)  # float32 keys: 0.05 mm
+    np.testing.assert_allclose(_pair_distances(new_heads[52:]), _pair_distances(heads[52:]), atol=1e-4)
