@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from mdd_core.request import DEFAULT_LIMITS, DEFAULT_OVERLAP_TOKENS, ModelLimits
-from mdd_core.validation import GUIDANCE_RULES, check_samples, check_scale, check_seed, check_steps
+from mdd_core.validation import check_sampling
 
 __all__ = ["CONTEXT_TOKENS", "MIN_GENERATED_FRAMES", "EDIT_KINDS", "EditPlan", "EditRequest", "parse_range",
            "frames_of_seconds", "plan_edit", "plan_inbetween", "plan_extend"]  # fmt: skip
@@ -288,15 +288,7 @@ class EditRequest:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ValueError(f"{name} must be a whole number of frames, got {value!r}"[:300])
-        check_samples(self.samples)
-        if self.scale is not None:
-            check_scale(self.scale)
-        if self.steps is not None:
-            check_steps(self.steps, limits.num_timesteps)
-        if self.seed is not None:
-            check_seed(self.seed)
-        if self.guidance is not None and self.guidance not in GUIDANCE_RULES:
-            raise ValueError(f"guidance must be one of {GUIDANCE_RULES}, got {self.guidance!r}")
+        check_sampling(self.samples, self.scale, self.steps, self.seed, self.guidance, limits.num_timesteps)
         self.plan(limits)
         return self
 

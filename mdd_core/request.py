@@ -26,14 +26,10 @@ from typing import Any
 import numpy as np
 
 from mdd_core.validation import (
-    GUIDANCE_RULES,
     _is_int,
     check_length,
     check_prompts,
-    check_samples,
-    check_scale,
-    check_seed,
-    check_steps,
+    check_sampling,
     frames_from_seconds,
 )
 
@@ -207,19 +203,11 @@ class GenerationRequest:
             total += int(frames)
         if total > limits.max_frames:
             raise ValueError(f"segments: {total / limits.fps:g} s in all; at most {limits.max_frames / limits.fps:g} s")
-        check_samples(self.samples)
-        if self.scale is not None:
-            check_scale(self.scale)
-        if self.steps is not None:
-            check_steps(self.steps, limits.num_timesteps)
-        if self.seed is not None:
-            check_seed(self.seed)
+        check_sampling(self.samples, self.scale, self.steps, self.seed, self.guidance, limits.num_timesteps)
         if self.overlap is not None:
             most = limits.window_frames // fpt - limits.min_frames // fpt
             if not _is_int(self.overlap) or not 0 <= self.overlap <= most:
                 raise ValueError(f"overlap must be a whole number of tokens 0..{most}, got {self.overlap!r}")
-        if self.guidance is not None and self.guidance not in GUIDANCE_RULES:
-            raise ValueError(f"guidance must be one of {GUIDANCE_RULES}, got {self.guidance!r}")
         return self
 
     # -- the worker protocol ----------------------------------------------------------

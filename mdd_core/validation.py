@@ -68,6 +68,19 @@ def check_seed(seed: Any, name: str = "seed") -> int:
     return int(seed)
 
 
+def check_sampling(samples: Any, scale: Any, steps: Any, seed: Any, guidance: Any, num_timesteps: int) -> None:
+    """A request's sampling options (None: the model's default), each checked as ``check_*`` does."""
+    check_samples(samples)
+    if scale is not None:
+        check_scale(scale)
+    if steps is not None:
+        check_steps(steps, num_timesteps)
+    if seed is not None:
+        check_seed(seed)
+    if guidance is not None and guidance not in GUIDANCE_RULES:
+        raise ValueError(f"guidance must be one of {GUIDANCE_RULES}, got {guidance!r}")
+
+
 def check_prompts(prompt: Any, name: str = "prompt") -> list[str]:
     prompts = [prompt] if isinstance(prompt, str) else prompt
     if not isinstance(prompts, Sequence) or not prompts or not all(isinstance(p, str) for p in prompts):
