@@ -196,8 +196,9 @@ def _progress(step: int, total: int) -> None:
         print(f"generate: step {step}/{total}", file=sys.stderr, flush=True)
 
 
-def generate_joints(args: argparse.Namespace) -> np.ndarray:
-    """The motions for ``--prompt``: (S, T, 22, 3)."""
+def generate_joints(args: argparse.Namespace):  # noqa: ANN201 - a worker_client.Generated
+    """The motions for ``--prompt``: ``joints`` (S, T, 22, 3) and the model's foot ``contacts`` (S, T, 4), which
+    the foot lock of a retarget (``--target``) uses."""
     from .generate import find_generate_fn
 
     fn = find_generate_fn(str(args.model) if args.model else "", args.device, worker_python=args.worker_python,
@@ -245,8 +246,10 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
     report = report or (lambda level, msg: print(msg))
     _check_args(args)
     target = _target_armature(args) if args.target is not None else None
+    contacts = None  # imported joints: the foot lock finds the contacts in the motion
     if args.prompt is not None:
-        joints = posemath.check_joints(generate_joints(args), name="generated joints")
+        joints, contacts = generate_joints(args)
+        joints = posemath.check_joints(joints, name="generated joints")
         name = args.name or args.prompt
     else:
         try:
@@ -259,7 +262,7 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
         if args.save_joints:
             np.save(_staged(args.save_joints, staged), joints.astype(np.float32))
         if args.out or args.export:
-            _key_and_write(args, target, joints, name, staged, report)
+            _key_and_write(args, target, joints, name, staged, report, contacts=contacts)
         for tmp, path in staged:
             os.replace(tmp, path)
     finally:
@@ -271,15 +274,16 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
 
 
 def _key_and_write(args: argparse.Namespace, obj: bpy.types.Object | None, joints: np.ndarray, name: str,
-                   staged: list[tuple[Path, Path]], report) -> None:  # fmt: skip
-    """Key ``joints`` onto ``obj`` (None: a new SMPL-22 rig fitted to them), export, save the scene (staged)."""
+                   staged: list[tuple[Path, Path]], report, *, contacts: np.ndarray | None = None) -> None:  # fmt: skip
+    """Key ``joints`` onto ``obj`` (None: a new SMPL-22 rig fitted to them), export, save the scene (staged);
+    ``contacts``, the model's, for the foot lock of a retarget."""
     if obj is None:
         bpy.ops.wm.read_factory_settings(use_empty=True)
         rest = None if args.template_rig else posemath.fit_rest_joints(joints)
         obj = build_rig(bpy.context.scene, rest, name="SMPL22")
     scene = bpy.context.scene
     keyer = motion_keyer(foot_lock=not args.no_foot_lock, exact_joints=args.exact_joints)
-    keyed = keyer(obj, joints, name=name, scene=scene, in_place=args.in_place, report=report)
+    keyed = keyer(obj, joints, name=name, scene=scene, in_place=args.in_place, report=report, contacts=contacts)
     if args.replace:
         removed = replace_samples(keyed)
         report({"INFO"}, f"Replaced {len(removed)} earlier sample(s) on {obj.name!r}")

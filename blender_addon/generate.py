@@ -3,7 +3,8 @@
 The request is the project's one ``mdd_core.request.GenerationRequest`` (numpy only, vendored into
 the extension): a single prompt is a one-segment request, a timeline (several prompts in sequence)
 has several, and both take the same path. The model side is plugged in as ``generate_fn(request,
-callback) -> joints (S, T, 22, 3)`` (metres, Y up, 20 fps). ``find_generate_fn`` resolves it (SPEC
+callback) -> joints (S, T, 22, 3)`` (metres, Y up, 20 fps), or a ``Generated`` (joints and the model's own foot
+contacts, which the keyer's foot lock then uses). ``find_generate_fn`` resolves it (SPEC
 §13): ``mdd_core.timeline.run_request`` in this process when ``torch`` and ``mdd_core`` import here
 (the project's venv with the ``bpy`` module), else a worker process run by the Python set in the
 add-on's preferences. ``start_job`` sends the same request to a worker without waiting, for the modal
@@ -32,17 +33,19 @@ from mdd_core.errors import GenerationCancelled
 from mdd_core.request import GenerationRequest
 
 from . import posemath as pm
-from .keying import KeyedMotion, key_motion, replace_samples
+from .keying import KeyedMotion, replace_samples
+from .retarget import motion_keyer
+from .retarget_math import contacts_from_features
 from .rig import build_rig, remove_rig
-from .worker_client import GenerationJob, shared_worker
+from .worker_client import Generated, GenerationJob, shared_worker
 
 __all__ = ["GenerationRequest", "EditRequest", "Request", "ModelUnavailableError", "GenerationCancelled",
            "find_generate_fn", "start_job",
            "resolve_worker_python", "in_process_available", "device_name", "generate_into_scene",
-           "GenerateFn"]  # fmt: skip
+           "GenerateFn", "Generated"]  # fmt: skip
 
 Request = GenerationRequest | EditRequest  # a generation, or an edit of a sample's joints
-GenerateFn = Callable[[Request, Callable[..., object] | None], np.ndarray]
+GenerateFn = Callable[[Request, Callable[..., object] | None], np.ndarray | Generated]
 DEVICES = {"CPU": "cpu", "GPU": "cuda", "cpu": "cpu", "cuda": "cuda"}  # preferences' (and torch's) names
 
 
@@ -129,7 +132,8 @@ def start_job(request: Request, model_dir: str, device: str, python: str = "") -
 
 def _in_process_fn(model_dir: str, device: str) -> GenerateFn:
     """``run_request`` (or ``run_edit`` for an ``EditRequest``) on the process-wide cached pipeline; the model
-    folder and device are checked now."""
+    folder and device are checked now. A generation's result carries the model's contacts (of its features), an
+    edit's none."""
     from mdd_core.errors import CheckpointError
     from mdd_core.pipeline import INDEX_NAME, cached_pipeline, torch_device
     from mdd_core.resources import DEFAULT_MODEL_DIR
@@ -145,7 +149,7 @@ def _in_process_fn(model_dir: str, device: str) -> GenerateFn:
     except ValueError as err:
         raise ModelUnavailableError(str(err)) from None
 
-    def generate(request: Request, callback: Callable[..., object] | None = None) -> np.ndarray:
+    def generate(request: Request, callback: Callable[..., object] | None = None) -> Generated:
         try:
             pipe = cached_pipeline(model_dir or None, dev)
         except CheckpointError as err:
@@ -153,28 +157,29 @@ def _in_process_fn(model_dir: str, device: str) -> GenerateFn:
         if isinstance(request, EditRequest):
             from mdd_core.editing import run_edit
 
-            return run_edit(pipe, request, callback).joints
-        return run_request(pipe, request, callback).joints
+            return Generated(run_edit(pipe, request, callback).joints)
+        out = run_request(pipe, request, callback)
+        return Generated(out.joints, contacts_from_features(out.features, out.joints.shape[1]))
 
     return generate
 
 
 def find_generate_fn(model_dir: str, device: str, *, worker_python: str = "",
                      in_process: bool | None = None) -> GenerateFn:  # fmt: skip
-    """The blocking ``generate_fn(request, callback) -> joints``: in process when possible (``in_process=None``
+    """The blocking ``generate_fn(request, callback) -> Generated``: in process when possible (``in_process=None``
     decides), else through the worker. Raises ModelUnavailableError when neither can run."""
     if in_process is None:
         in_process = in_process_available()
     if in_process:
         return _in_process_fn(model_dir, device)
 
-    def generate(request: Request, callback: Callable[..., object] | None = None) -> np.ndarray:
+    def generate(request: Request, callback: Callable[..., object] | None = None) -> Generated:
         job = start_job(request, model_dir, device, worker_python)
-        joints = job.wait(callback)
+        job.wait(callback)
         # the worker laid the segments out otherwise: do not guess
         if isinstance(request, GenerationRequest) and job.segment_starts != request.starts:
             raise ValueError(f"segments: the worker's start at frames {job.segment_starts}, expected {request.starts}")
-        return joints
+        return job.result
 
     return generate
 
@@ -197,7 +202,7 @@ def generate_into_scene(
     generate_fn: GenerateFn,
     *,
     target: bpy.types.Object | None = None,
-    keyer: Callable[..., KeyedMotion] = key_motion,
+    keyer: Callable[..., KeyedMotion] | None = None,
     callback: Callable[..., object] | None = None,
     report: Callable[..., object] | None = None,
     in_place: bool = False,
@@ -206,7 +211,9 @@ def generate_into_scene(
     """Generate ``request.samples`` motions and key them onto ``target`` (or a new SMPL-22 rig).
 
     A new rig is fitted to the generated motions (``posemath.fit_rest_joints``). ``keyer`` keys them
-    (``keying.key_motion``, or ``retarget.retarget_motion`` for other armatures); a request of several
+    (default ``retarget.motion_keyer()``: ``keying.key_motion`` for SMPL-22 rigs, ``retarget.retarget_motion`` for
+    other armatures); when ``generate_fn`` gives the model's contacts (a ``Generated``) they go to it as
+    ``contacts=``, for its foot lock; a request of several
     segments also gets a scene marker at each segment's first frame. On any error the rig, the markers
     and the actions made here are removed and the error is raised again.
 
@@ -216,7 +223,8 @@ def generate_into_scene(
     An ``EditRequest``'s samples are keyed the same way, its ``describe()`` in their ``mdd_edit_*`` properties.
     """
     request.check()
-    joints = generate_fn(request, callback)
+    out = generate_fn(request, callback)
+    joints, contacts = (out.joints, out.contacts) if isinstance(out, Generated) else (out, None)
     joints = pm.check_joints(joints, name="generated joints")
     if joints.shape[:2] != (request.samples, request.frames):
         raise ValueError(
@@ -234,8 +242,9 @@ def generate_into_scene(
             meta.update(segment_prompts=request.prompts, segment_starts=request.starts,
                         segment_frames=[n for _, n in request.segments])  # fmt: skip
             markers = _add_markers(scene, request.markers, frame_start=1)  # key_motion's first frame
-        keyed = keyer(target, joints, name=request.name, scene=scene, in_place=in_place, metadata=meta,
-                      report=report)  # fmt: skip
+        extra = {} if contacts is None else {"contacts": contacts}
+        keyed = (keyer or motion_keyer())(target, joints, name=request.name, scene=scene, in_place=in_place,
+                                          metadata=meta, report=report, **extra)  # fmt: skip
     except BaseException:
         for marker in reversed(markers):
             scene.timeline_markers.remove(marker)

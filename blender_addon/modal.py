@@ -3,8 +3,9 @@
 ``ModalGeneration.step(context, event_type)`` is what the operator's ``modal()`` returns:
 TIMER events drain the worker's events into Blender's progress bar and status text, Esc
 (or the panel's Cancel button, ``cancel()``) stops the worker, and when the result is in,
-``on_done(context, joints)`` keys it. Nothing touches ``bpy.data`` before that, and keying
-undoes itself on failure, so a failed or cancelled generation leaves the scene as it was.
+``on_done(context, result)`` keys it (``worker_client.Generated``: the joints and the model's contacts).
+Nothing touches ``bpy.data`` before that, and keying undoes itself on failure, so a failed or cancelled
+generation leaves the scene as it was.
 
 Kept apart from the operator class because Blender cannot run modal operators headless
 (``INVOKE_DEFAULT`` calls ``execute()`` in background mode): tests drive this object with
@@ -17,9 +18,8 @@ import traceback
 from collections.abc import Callable
 
 import bpy
-import numpy as np
 
-from .worker_client import GenerationJob
+from .worker_client import Generated, GenerationJob
 
 __all__ = ["ModalGeneration", "BlenderProgress", "active", "TIMER_STEP"]
 
@@ -65,7 +65,7 @@ class BlenderProgress:
 class ModalGeneration:
     """One running generation: a worker job, its progress display, and what to do with the result."""
 
-    def __init__(self, job: GenerationJob, on_done: Callable[[bpy.types.Context, np.ndarray], str], *,
+    def __init__(self, job: GenerationJob, on_done: Callable[[bpy.types.Context, Generated], str], *,
                  report: Callable[..., object], progress: BlenderProgress | None = None,
                  expected: tuple[type[BaseException], ...] = (ValueError, OSError, RuntimeError)) -> None:  # fmt: skip
         if _ACTIVE:
@@ -97,7 +97,7 @@ class ModalGeneration:
             self.report({"ERROR"}, f"Generation failed: {self.job.error}")
             return {"CANCELLED"}
         try:
-            message = self.on_done(context, self.job.joints)
+            message = self.on_done(context, self.job.result)
         except self.expected as err:
             traceback.print_exc()
             self.report({"ERROR"}, str(err))

@@ -16,6 +16,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from . import export, modal, posemath, render
 from .generate import (
     EditRequest,
+    Generated,
     GenerationCancelled,
     GenerationRequest,
     ModelUnavailableError,
@@ -78,9 +79,10 @@ def _backend(context: bpy.types.Context) -> tuple[str, str, str]:
     return model_dir, getattr(prefs, "device", "CPU"), python
 
 
-def key_generated(context: bpy.types.Context, request: Request, joints: np.ndarray, report=None, *,
+def key_generated(context: bpy.types.Context, request: Request, joints: np.ndarray | Generated, report=None, *,
                   target: str | None = None) -> str:  # fmt: skip
-    """Key finished joints onto the panel's target (or a new rig); returns the message for the report.
+    """Key finished joints (or a ``Generated``: with the model's contacts, for the foot lock) onto the panel's
+    target (or a new rig); returns the message for the report.
 
     An edit (``EditRequest``) goes onto the armature named ``target`` (the one edited, whatever the panel shows
     now) as a new batch of samples beside the source's; Replace never applies to it."""
@@ -170,7 +172,7 @@ class MDD_OT_generate(_ModalJob, bpy.types.Operator):
         return self._start_modal(context, lambda: (settings_request(context), None))
 
 
-def _done(context: bpy.types.Context, joints: np.ndarray, *, request: Request, report,
+def _done(context: bpy.types.Context, joints: Generated, *, request: Request, report,
           target: str | None = None) -> str:  # fmt: skip
     return key_generated(context, request, joints, report=report, target=target)
 

@@ -136,12 +136,14 @@ def _set_switches(obj: bpy.types.Object, switches: tuple[tuple[str, str, float],
 def motion_keyer(*, mapping: Mapping[str, str] | None = None, foot_lock: bool = True,
                  exact_joints: bool = True) -> Callable[..., KeyedMotion]:  # fmt: skip
     """The one keying path of the panel and batch mode: ``key_motion`` for SMPL-22 rigs (``exact_joints``),
-    else ``retarget_motion`` with ``mapping`` (None: the best preset) and ``foot_lock``."""
+    else ``retarget_motion`` with ``mapping`` (None: the best preset) and ``foot_lock``, with the model's
+    ``contacts`` when given (an SMPL-22 rig is keyed exactly, without the lock: they go unused)."""
 
-    def key(obj: bpy.types.Object, joints: np.ndarray, **kw: object) -> KeyedMotion:
+    def key(obj: bpy.types.Object, joints: np.ndarray, *, contacts: np.ndarray | None = None,
+            **kw: object) -> KeyedMotion:  # fmt: skip
         if is_smpl_rig(obj):
             return key_motion(obj, joints, exact_joints=exact_joints, **kw)
-        return retarget_motion(obj, joints, mapping=mapping, foot_lock=foot_lock, **kw)
+        return retarget_motion(obj, joints, mapping=mapping, foot_lock=foot_lock, contacts=contacts, **kw)
 
     return key
 

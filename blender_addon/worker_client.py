@@ -25,7 +25,7 @@ import time
 import uuid
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -33,7 +33,9 @@ from mdd_core.edit_plan import EditRequest
 from mdd_core.errors import GenerationCancelled
 from mdd_core.request import GenerationRequest
 
-__all__ = ["WorkerError", "GenerationCancelled", "WorkerClient", "GenerationJob", "shared_worker",
+from .retarget_math import contacts_from_features
+
+__all__ = ["WorkerError", "GenerationCancelled", "WorkerClient", "GenerationJob", "Generated", "shared_worker",
            "close_workers"]  # fmt: skip
 
 _EOF = object()
@@ -41,6 +43,15 @@ TERMINAL = ("done", "failed", "cancelled")
 PING_AFTER = 5.0  # seconds without any event before the job asks the worker whether it is still there
 DEAD_AFTER = 10.0  # seconds a ping may go unanswered: the worker's reader answers at once even mid-generation
 WORKER_PREFIX = "mdd-worker-"  # mdd_core.worker.RESULTS_PREFIX: a worker removes such folders of dead pids at start
+
+
+class Generated(NamedTuple):
+    """A generation's result as the keyer takes it: ``joints`` (S, T, 22, 3) and, when the model made the whole
+    motion, its own foot ``contacts`` (S, T, 4) bool [L ankle, L toe, R ankle, R toe] (``contacts_from_features``);
+    None for an edit (no features), whose foot lock finds the contacts in the motion."""
+
+    joints: np.ndarray
+    contacts: np.ndarray | None = None
 
 
 class WorkerError(RuntimeError):
@@ -184,7 +195,8 @@ class GenerationJob:
     The result carries, besides ``joints``, where each segment starts and ends, its prompts and the
     window seams (one segment for a single prompt). An ``EditRequest`` is sent as the ``edit`` command, its
     clip as a ``.npy`` file (``WorkerClient.input_path``) that goes when the job ends; its result also has
-    ``generated``, the frames the model made.
+    ``generated``, the frames the model made. ``contacts`` are the model's foot contacts, read from a generation's
+    ``features`` (None for an edit); ``result`` is both, as the keyer takes them.
     """
 
     def __init__(self, client: WorkerClient, request: GenerationRequest | EditRequest, *, model: str | None = None,
@@ -211,6 +223,7 @@ class GenerationJob:
         self.state = "starting" if client.ready is None else "loading"
         self.step, self.total = 0, total
         self.joints: np.ndarray | None = None
+        self.contacts: np.ndarray | None = None
         self.seed: int | None = None
         self.error: str | None = None
         self.cancel_requested = False
@@ -325,12 +338,19 @@ class GenerationJob:
     def _read(self, data: Any) -> None:
         """Take what this job needs from the result's arrays (``KeyError`` for a missing one)."""
         self.joints = np.array(data["joints"])
+        if "features" in data.files:  # a generation's (an edit's result has none)
+            self.contacts = contacts_from_features(data["features"], self.joints.shape[1])
         self.segment_starts = [int(f) for f in data["segment_starts"]]
         self.segment_ends = [int(f) for f in data["segment_ends"]]
         self.prompts = [str(p) for p in data["prompts"]]
         self.seam_frames = [int(f) for f in data["seam_frames"]]
         if "generated" in data.files:
             self.generated = tuple(int(f) for f in data["generated"])
+
+    @property
+    def result(self) -> Generated | None:
+        """The joints and the model's contacts once done, else None."""
+        return None if self.joints is None else Generated(self.joints, self.contacts)
 
     def wait(self, callback: Callable[[int, int], object] | None = None, timeout: float | None = None) -> np.ndarray:
         """Block until the end; ``callback(step, total)`` on progress (False cancels). Returns the joints."""

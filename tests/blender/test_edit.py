@@ -92,7 +92,7 @@ def test_each_sample_keeps_its_joints_exactly_through_save_and_reload(addon, tin
     addon.mdd.samples = 2
     assert bpy.ops.mdd.generate() == {"FINISHED"}
     request = operators.settings_request(bpy.context)
-    reference = generate.find_generate_fn(str(tiny_model), "CPU", in_process=True)(request, None)
+    reference = generate.find_generate_fn(str(tiny_model), "CPU", in_process=True)(request, None).joints
     actions = [bpy.data.actions[f"{PROMPT} [{k}]"] for k in range(2)]
     for k, act in enumerate(actions):
         assert act[JOINTS_PROP].typecode == "f" and len(act[JOINTS_PROP]) == FRAMES * 66

@@ -59,7 +59,7 @@ def _request():
 
 
 def _reference(tiny_model):
-    return generate.find_generate_fn(str(tiny_model), "CPU", in_process=True)(_request(), None)
+    return generate.find_generate_fn(str(tiny_model), "CPU", in_process=True)(_request(), None).joints
 
 
 def _animated_target(scene):
@@ -158,7 +158,7 @@ def test_one_generation_at_a_time_and_the_cancel_button(addon, tiny_model):
 def test_blocking_worker_path_progress_and_cancel(tiny_model):
     fn = generate.find_generate_fn(str(tiny_model), "CPU", in_process=False)
     steps = []
-    joints = fn(_request(), lambda step, total: steps.append((step, total)))
+    joints = fn(_request(), lambda step, total: steps.append((step, total))).joints
     np.testing.assert_allclose(joints, _reference(tiny_model), rtol=0, atol=1e-5)
     assert steps[-1] == (3, 3)
     with pytest.raises(GenerationCancelled):

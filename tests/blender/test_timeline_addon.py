@@ -70,7 +70,7 @@ def _request() -> generate.GenerationRequest:
 
 
 def _reference(tiny_model) -> np.ndarray:
-    return generate.find_generate_fn(str(tiny_model), "CPU", in_process=True)(_request(), None)
+    return generate.find_generate_fn(str(tiny_model), "CPU", in_process=True)(_request(), None).joints
 
 
 def _user_scene(scene):
@@ -241,7 +241,7 @@ def test_modal_timeline_through_the_worker(addon, tiny_model):
 def test_blocking_worker_path_and_its_cancel(tiny_model):
     fn = generate.find_generate_fn(str(tiny_model), "CPU", in_process=False)
     steps = []
-    joints = fn(_request(), lambda step, total: steps.append((step, total)))
+    joints = fn(_request(), lambda step, total: steps.append((step, total))).joints
     np.testing.assert_allclose(joints, _reference(tiny_model), rtol=0, atol=1e-5)
     assert steps[-1] == (4, 4)
     with pytest.raises(GenerationCancelled):
