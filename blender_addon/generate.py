@@ -35,17 +35,18 @@ from mdd_core.request import GenerationRequest
 from . import posemath as pm
 from .keying import KeyedMotion, replace_samples
 from .retarget import motion_keyer
-from .retarget_math import contacts_from_features
+from .retarget_math import contacts_from_features, foot_contacts
 from .rig import build_rig, remove_rig
 from .worker_client import Generated, GenerationJob, shared_worker
 
 __all__ = ["GenerationRequest", "EditRequest", "Request", "ModelUnavailableError", "GenerationCancelled",
            "find_generate_fn", "start_job",
            "resolve_worker_python", "in_process_available", "device_name", "generate_into_scene",
-           "GenerateFn", "Generated"]  # fmt: skip
+           "GenerateFn", "Generated", "CONTACTS_PROP", "stored_contacts"]  # fmt: skip
 
 Request = GenerationRequest | EditRequest  # a generation, or an edit of a sample's joints
 GenerateFn = Callable[[Request, Callable[..., object] | None], np.ndarray | Generated]
+CONTACTS_PROP = "mdd_contacts"  # a sample's foot contacts (T * 4 ints, [L ankle, L toe, R ankle, R toe] per frame)
 DEVICES = {"CPU": "cpu", "GPU": "cuda", "cpu": "cpu", "cuda": "cuda"}  # preferences' (and torch's) names
 
 
@@ -184,6 +185,30 @@ def find_generate_fn(model_dir: str, device: str, *, worker_python: str = "",
     return generate
 
 
+def stored_contacts(act: bpy.types.Action | None, frames: int) -> np.ndarray | None:
+    """The foot contacts (``frames``, 4) bool a sample was keyed with (``CONTACTS_PROP``), or None."""
+    flags = act.get(CONTACTS_PROP) if act is not None else None
+    if flags is None or len(flags) != frames * 4:
+        return None
+    return np.array(flags, dtype=bool).reshape(frames, 4)
+
+
+def _edit_contacts(request: EditRequest, joints: np.ndarray, in_place: bool) -> np.ndarray | None:
+    """An edit's contacts (S, T, 4): the edited sample's own (the model's) on the frames it keeps, so that the
+    foot lock keys them as before, and those of the motion on the frames the model made (an edit has no
+    features); None when the sample has none stored (imported joints; keyed by an older add-on)."""
+    source = bpy.data.actions.get(request.source) if request.source else None
+    kept = stored_contacts(source, request.clip_frames)
+    if kept is None:
+        return None
+    a, b = request.range
+    shift = request.frames - request.clip_frames  # an extension's new frames
+    out = foot_contacts(pm.in_place(joints) if in_place else joints, toes=True)  # as retarget_motion finds them
+    out[:, :a] = kept[:a]
+    out[:, b:] = kept[b - shift:]
+    return out
+
+
 def _add_markers(scene: bpy.types.Scene, markers: list[tuple[str, int]], frame_start: int) -> list:
     """Scene markers named after each segment's prompt at its first frame; an identical one is not doubled."""
     have = {(m.name, m.frame) for m in scene.timeline_markers}
@@ -221,6 +246,8 @@ def generate_into_scene(
     are removed (``keying.replace_samples``); until then, and on any failure, they stay as they were.
 
     An ``EditRequest``'s samples are keyed the same way, its ``describe()`` in their ``mdd_edit_*`` properties.
+    The contacts given are stored on each sample (``CONTACTS_PROP``); an edit without its own keeps those of the
+    sample it edits on the frames it keeps (``_edit_contacts``), so the foot lock keys those frames as before.
     """
     request.check()
     out = generate_fn(request, callback)
@@ -230,6 +257,12 @@ def generate_into_scene(
         raise ValueError(
             f"generated joints: expected {request.samples} samples of {request.frames} frames, got shape {joints.shape}"
         )
+    if contacts is None and isinstance(request, EditRequest):
+        contacts = _edit_contacts(request, joints, in_place)
+    if contacts is not None:
+        contacts = np.asarray(contacts, dtype=bool)
+        if contacts.shape != joints.shape[:2] + (4,):
+            raise ValueError(f"contacts: expected shape {joints.shape[:2] + (4,)}, got {contacts.shape}")
     created = None
     markers: list = []
     try:
@@ -245,6 +278,8 @@ def generate_into_scene(
         extra = {} if contacts is None else {"contacts": contacts}
         keyed = (keyer or motion_keyer())(target, joints, name=request.name, scene=scene, in_place=in_place,
                                           metadata=meta, report=report, **extra)  # fmt: skip
+        for act, flags in zip(keyed.actions, contacts if contacts is not None else (), strict=False):
+            act[CONTACTS_PROP] = flags.astype(np.int32).ravel().tolist()  # for an edit of this sample
     except BaseException:
         for marker in reversed(markers):
             scene.timeline_markers.remove(marker)

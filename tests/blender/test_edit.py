@@ -272,11 +272,29 @@ def test_the_panel_shows_the_edit_box_on_a_sample(addon):
     assert {"edit_prompt", "extend_seconds"} <= set(layout.props)
 
 
-def test_an_edit_on_a_retargeted_armature_goes_through_the_same_keyer(addon, tiny_model):
+def test_an_edit_on_a_retargeted_armature_goes_through_the_same_keyer(addon, tiny_model, monkeypatch):
+    # the tiny model predicts no foot contact at all: say it predicted the motion's own, as a trained one nearly
+    # does, so that the lock has contacts to keep (with none kept, one made in the range moves the whole foot)
+    from blender_addon import retarget_math as rm
+
+    in_process = generate._in_process_fn
+
+    def with_contacts(*args):
+        fn = in_process(*args)
+
+        def run(request, callback=None):
+            out = fn(request, callback)
+            return out if out.contacts is None else out._replace(contacts=rm.foot_contacts(out.joints, toes=True))
+
+        return run
+
+    monkeypatch.setattr(generate, "_in_process_fn", with_contacts)
     rig = build_target_armature({j: "mixamorig:" + b for j, b in PRESETS["MIXAMO"].items()},
                                 target_rest_y(np.ones(22)), units=100.0)  # fmt: skip
     addon.mdd.target = rig
     _, source = _generated(addon)
+    model = generate.stored_contacts(source, FRAMES)
+    assert model is not None and 0 < model.mean() < 1  # the model's contacts, kept for the edit
     assert "mdd_root_scale" in source and np.array_equal(
         source_joints(source).shape, (FRAMES, 22, 3))  # the SMPL joints, not the retargeted pose
     bones = ["mixamorig:" + PRESETS["MIXAMO"][j] for j in ("pelvis", "L_knee", "R_wrist", "head")]
@@ -293,6 +311,8 @@ def test_an_edit_on_a_retargeted_armature_goes_through_the_same_keyer(addon, tin
     assert bpy.ops.mdd.edit(kind="RANGE") == {"FINISHED"}
     edited = rig.animation_data.action
     assert edited.name == f"edit: {EDIT} [0]" and "mdd_root_scale" in edited
+    kept_contacts = generate.stored_contacts(edited, FRAMES)  # the source's where the edit keeps its frames
+    assert np.array_equal(kept_contacts[:40], model[:40]) and np.array_equal(kept_contacts[60:], model[60:])
     diff = np.linalg.norm(heads(range(1, 41)) - kept, axis=-1)
     print("\n[edit] retarget, foot lock on: max |head difference| before the range per bone (mm):",
           np.round(diff.max(axis=0) * 1e3, 3), "first frame over 0.01 mm:", np.argmax(diff.max(axis=1) > 1e-5) + 1)
