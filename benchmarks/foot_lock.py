@@ -33,6 +33,14 @@ four columns). For each lock, ``leg °`` is the mean angle between its thighs an
 without the lock (which follow the motion's directions exactly): the leg error the lock costs.
 
     .venv/bin/python benchmarks/foot_lock.py --cmu 8 --generated 20 --json outputs/foot_lock.json
+
+``--panel N`` instead goes the panel's own way: ``PROMPTS[i]`` with seed ``i`` (``--frames``, ``--steps``) through
+``generate.find_generate_fn`` (in process, the default model) and ``generate.generate_into_scene`` with
+``retarget.motion_keyer`` (foot lock on), keyed once with the model's contacts (what the panel does now) and once
+with the joints only (the motion's contacts, as before), and once with foot lock off; on the Mixamo-like rig and
+the add-on's SMPL-22 rig (which the panel keys exactly, without the lock: the same three times).
+
+    .venv/bin/python benchmarks/foot_lock.py --no-fixtures --panel 10
 """
 
 from __future__ import annotations
@@ -320,11 +328,49 @@ def measure_generated(n: int, *, frames: int = 160, steps: int | None = None) ->
     return rows
 
 
+def measure_panel(n: int, *, frames: int = 160, steps: int | None = None) -> list[dict[str, object]]:
+    """Skating of ``n`` motions keyed through the panel's path (the module docstring), with and without the model's
+    contacts."""
+    from blender_addon import generate
+    from blender_addon.rig import build_rig
+
+    fn = generate.find_generate_fn("", "CPU", in_process=True)
+    scene = bpy.context.scene
+    rigs = (("mixamo", mixamo_rig(target_rest(), name="MixamoPanel"), None),
+            ("smpl22", build_rig(scene, name="SMPL22"), list(pm.JOINT_NAMES)))  # fmt: skip
+    rows = []
+    for i in range(n):
+        request = generate.GenerationRequest(((PROMPTS[i % len(PROMPTS)], frames),), seed=i, steps=steps)
+        start = time.perf_counter()
+        out = fn(request, None)
+        took = time.perf_counter() - start
+        for rig, obj, names in rigs:
+            row: dict[str, object] = {"clip": f"{i:02d} {request.prompts[0]}", "rig": rig, "generate_s": took,
+                                      "model pinned": float(out.contacts.any(axis=-1).mean())}  # fmt: skip
+            for key, lock, result in (("no lock", False, out.joints), ("lock", True, out.joints),
+                                      ("model lock", True, out)):  # fmt: skip
+                generate.generate_into_scene(scene, request, lambda *_, r=result: r, target=obj,
+                                             keyer=retarget.motion_keyer(foot_lock=lock))  # fmt: skip
+                row[key] = _skating(evaluated_joints(obj, range(1, frames + 1), names))
+            rows.append(row)
+            print(f"{row['clip']} {rig}: " + ", ".join(f"{k} {row[k]['ratio']:.3f}" for k in ("no lock", "lock",
+                  "model lock")) + f" (generated in {took:.0f} s)", flush=True)  # fmt: skip
+            for act in list(bpy.data.actions):
+                bpy.data.actions.remove(act)
+    for rig in dict.fromkeys(r["rig"] for r in rows):
+        sel = [r for r in rows if r["rig"] == rig]
+        print(f"mean of {len(sel)} on {rig}: " + ", ".join(
+            f"{k} {np.mean([r[k]['ratio'] for r in sel]):.3f} (worst {np.max([r[k]['ratio'] for r in sel]):.3f}, "
+            f"slid {np.mean([r[k]['slid_m'] for r in sel]):.2f} m)" for k in ("no lock", "lock", "model lock")))
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cmu", type=int, default=8, help="CMU walking clips to add when the corpus exists")
     parser.add_argument("--slide", type=float, default=1.3, help="root speed-up of the sliding inputs")
     parser.add_argument("--generated", type=int, default=0, help="also N motions of the default model (cached)")
+    parser.add_argument("--panel", type=int, default=0, help="N motions through the panel's path (module docstring)")
     parser.add_argument("--frames", type=int, default=160, help="length of the generated motions")
     parser.add_argument("--steps", type=int, default=None, help="diffusion steps (default: the model's)")
     parser.add_argument("--no-fixtures", action="store_true", help="only the generated motions")
@@ -348,6 +394,8 @@ def main(argv: list[str] | None = None) -> int:
               f"seeds 0..{args.generated - 1}; lock = contacts of the motion, model lock = the model's own")
         print(_generated_table(gen))
         rows += gen
+    if args.panel:
+        rows += measure_panel(args.panel, frames=args.frames, steps=args.steps)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
     return 0
