@@ -12,7 +12,7 @@ The characters of ``tests/blender/real_characters.py`` (sources, licences and SH
 
 A character whose rig lacks a bone for some SMPL joint (``Character.missing``) is imported and mapped, and
 the row is what the retarget says when it refuses it; then it is keyed through
-``sparse_rig.retarget_sparse`` (those joints virtual) and measured with ``real_characters.measure_sparse``,
+``retarget.retarget_motion`` (those joints virtual) and measured with ``real_characters.measure_sparse``,
 which also gives the angle of the segments that jump a virtual joint (the bend the rig cannot make).
 
 Measured on Blender's evaluated pose (``frame_set`` per frame; ``tests/blender/imported_rigs.measure``):
@@ -22,7 +22,7 @@ the angle between each driven segment and the source's (max, degrees); the pelvi
 (upright); the lowest foot joint over the clip against the rest's (mm; feet on the floor).
 
 Then rigs built from the motion's own rest with some bones left out (``real_characters.rig_without``),
-through ``sparse_rig.retarget_sparse`` (no file needed).
+through ``retarget.retarget_motion`` (no file needed).
 
 ``--render`` writes ``assets/previews/characters_<key>.png``: five poses of ``upstream_012314``
 side by side, Workbench engine, orthographic camera following the pelvis at a three-quarter view.
@@ -79,14 +79,14 @@ def measure(c: rc.Character, motion: str) -> dict:
 
 
 def measure_sparse(c: rc.Character, motion: str) -> dict:
-    """``measure`` through ``sparse_rig.retarget_sparse`` (a rig lacking some joints: they are virtual)."""
+    """``measure`` through ``retarget.retarget_motion`` (a rig lacking some joints: they are virtual)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     obj = rc.import_character(rc.path_of(c))
     preset, mapping = retarget.guess_mapping(obj)
     full, virtual = sparse_rig.sparse_mapping(obj, mapping)
     joints = fixture_motion(motion)
     t0 = time.perf_counter()
-    keyed = sparse_rig.retarget_sparse(obj, joints, name=motion, foot_lock=False)
+    keyed = retarget.retarget_motion(obj, joints, name=motion, foot_lock=False)
     keying_s = time.perf_counter() - t0
     scale = float(keyed.actions[0]["mdd_root_scale"])
     m = rc.measure_sparse(obj, full, virtual, joints, scale)
@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         _, mapping = retarget.guess_mapping(obj)
         full, virtual = sparse_rig.sparse_mapping(obj, mapping)
         joints = fixture_motion(RENDER_MOTION)
-        keyed = sparse_rig.retarget_sparse(obj, joints, name="clip", foot_lock=False)
+        keyed = retarget.retarget_motion(obj, joints, name="clip", foot_lock=False)
         m = rc.measure_sparse(obj, full, virtual, joints, keyed.actions[0]["mdd_root_scale"])
         print(f"| {', '.join(drop)} | {m['pos_mean_mm']:.1f} | {m['pos_max_mm']:.1f} | {m['dir_max_deg']:.4f} "
               f"| {m['skipped_max_deg']:.2f} | {m['lowest_foot_vs_rest_mm']:+.3f} |")

@@ -16,20 +16,19 @@ The spine is read from the rig's hierarchy: the bones between the pelvis's and t
 with two, the lower is spine1 and the upper (where the neck and arms hang) spine3; with one, it is
 spine1 (spine2 and spine3 virtual, between it and the neck). ``sparse_mapping`` says what would be
 virtual, ``sparse_rest_pose`` and ``solve_sparse`` are the steps ``retarget.retarget_motion`` takes here (foot
-lock, contacts and ``in_place`` as for any rig); ``retarget_sparse`` is ``retarget_motion`` itself.
+lock, contacts and ``in_place`` as for any rig).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 
 import bpy
 import numpy as np
 
 from . import posemath as pm
-from .keying import KeyedMotion
 
-__all__ = ["OPTIONAL_JOINTS", "sparse_mapping", "sparse_rest_pose", "solve_sparse", "retarget_sparse"]
+__all__ = ["OPTIONAL_JOINTS", "sparse_mapping", "sparse_rest_pose", "solve_sparse"]
 
 OPTIONAL_JOINTS = ("spine1", "spine2", "spine3", "L_collar", "R_collar")
 _COLLAR_AT = 0.5  # a virtual collar's head: this far from spine3's head toward the shoulder's
@@ -174,26 +173,3 @@ def solve_sparse(positions: np.ndarray, rest: pm.RestPose,
     sub = pm.PoseChannels(pose.root_location, quats[..., real, :], pose.locations[..., real, :],
                           pose.residual[..., real])  # fmt: skip
     return sub, real
-
-
-def retarget_sparse(
-    obj: bpy.types.Object,
-    joints: np.ndarray,
-    *,
-    name: str,
-    mapping: Mapping[str, str] | None = None,
-    foot_lock: bool = True,
-    scene: bpy.types.Scene | None = None,
-    active: int = 0,
-    metadata: dict[str, object] | None = None,
-    report: Callable[..., object] | None = None,
-) -> KeyedMotion:
-    """``retarget.retarget_motion``, which keys a rig that lacks some of ``OPTIONAL_JOINTS`` through here.
-
-    ``mapping=None`` uses the best-matching preset. The keys, actions and NLA tracks are those of
-    ``keying.write_motion``; the action's ``mdd_virtual_joints`` lists the joints that had no bone.
-    """
-    from .retarget import retarget_motion
-
-    return retarget_motion(obj, joints, name=name, mapping=mapping, foot_lock=foot_lock, scene=scene, active=active,
-                           metadata=metadata, report=report)  # fmt: skip

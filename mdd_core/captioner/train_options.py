@@ -7,7 +7,7 @@ import dataclasses
 from pathlib import Path
 
 from mdd_core.config import ConfigBase
-from mdd_core.training.options import options_from_args
+from mdd_core.training.options import check_run_folder, options_from_args
 
 PRESETS = ("tiny", "minilm", "paper")
 
@@ -61,17 +61,7 @@ class CaptionTrainOptions(ConfigBase):
 
 def check_out(opts: CaptionTrainOptions, out: Path, resume: bool) -> None:
     """Write ``OUT/options.json``; a resume must match the saved options (but ``steps`` and ``ckpt_every``)."""
-    saved = out / "options.json"
-    if resume and saved.is_file():
-        old, new = CaptionTrainOptions.load(saved).to_dict(), opts.to_dict()
-        changed = sorted(k for k in new if k not in ("steps", "ckpt_every") and old.get(k) != new[k])
-        if changed:
-            raise ValueError(f"--resume: {out} was trained with other options ({', '.join(changed)}); "
-                             "only --steps and --ckpt-every may change")
-    elif out.exists() and any(out.iterdir()):
-        raise ValueError(f"--out {out}: not empty; pass --resume to continue that run, or choose another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    opts.save(saved)
+    check_run_folder(opts, out, resume, may_change=("steps", "ckpt_every"), command="caption-train")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

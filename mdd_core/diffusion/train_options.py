@@ -7,11 +7,11 @@ import dataclasses
 
 from mdd_core.config import ConfigBase
 from mdd_core.diffusion.data import SPAN_RULES
-from mdd_core.training.options import add_loop_arguments, options_from_args
+from mdd_core.training.options import LoopOptions, add_loop_arguments, options_from_args
 
 
 @dataclasses.dataclass
-class MDDTrainOptions(ConfigBase):
+class MDDTrainOptions(ConfigBase, LoopOptions):
     """What ``mdd train``'s flags decide about the trained model (the flags' defaults are these)."""
 
     vq: str = ""  # the VQ-VAE folder the token caches were made with
@@ -38,10 +38,6 @@ class MDDTrainOptions(ConfigBase):
     log_every: int = 50
     text_batch: int = 64  # captions per backbone batch when caching
     seed: int = 0
-    precision: str = "fp32"  # the shared loop's speed options (training/options.py)
-    tf32: bool = False
-    compile: bool = False
-    workers: int = 0
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> MDDTrainOptions:

@@ -10,7 +10,7 @@ from mdd_core.config import ConfigBase
 from mdd_core.evaluation.data import FEAT_BIAS
 from mdd_core.evaluation.wordvec_build import DEFAULT_BACKBONE
 from mdd_core.resources import preset_names, preset_path
-from mdd_core.training.options import options_from_args
+from mdd_core.training.options import check_run_folder, options_from_args
 
 
 @dataclasses.dataclass
@@ -57,19 +57,7 @@ class TrainEvalOptions(ConfigBase):
 
 def check_out(opts: TrainEvalOptions, out: Path, resume: bool) -> None:
     """Write ``OUT/options.json``; a resume must match the saved options (but ``epochs_match``)."""
-    saved = out / "options.json"
-    if resume and saved.is_file():
-        old = TrainEvalOptions.load(saved).to_dict()
-        new = opts.to_dict()
-        changed = sorted(k for k in new if k != "epochs_match" and old.get(k) != new[k])
-        if changed:
-            raise ValueError(f"--resume: {out} was trained with other options ({', '.join(changed)}); "
-                             "only --epochs-match may change")
-    elif out.exists() and any(out.iterdir()):
-        hint = "it is not a train-eval run" if resume else "pass --resume to continue that run"
-        raise ValueError(f"--out {out}: not empty; {hint}, or choose another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    opts.save(saved)
+    check_run_folder(opts, out, resume, may_change=("epochs_match",), command="train-eval")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -6,11 +6,11 @@ import argparse
 import dataclasses
 
 from mdd_core.config import ConfigBase
-from mdd_core.training.options import add_loop_arguments, options_from_args
+from mdd_core.training.options import LoopOptions, add_loop_arguments, options_from_args
 
 
 @dataclasses.dataclass
-class VQTrainOptions(ConfigBase):
+class VQTrainOptions(ConfigBase, LoopOptions):
     """What ``mdd train-vq``'s flags decide about the trained VQ-VAE (the flags' defaults are these)."""
 
     data: str = ""  # dataset folder in HumanML3D layout
@@ -30,10 +30,6 @@ class VQTrainOptions(ConfigBase):
     ckpt_every: int = 1000
     log_every: int = 50
     seed: int = 0
-    precision: str = "fp32"  # the shared loop's speed options (training/options.py)
-    tf32: bool = False
-    compile: bool = False
-    workers: int = 0
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> VQTrainOptions:

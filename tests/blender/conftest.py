@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 
@@ -32,3 +34,15 @@ def one_thread_workers():
         mp.setenv("OMP_NUM_THREADS", "1")
         yield
         worker_client.close_workers()
+
+
+@pytest.fixture(scope="session")
+def foot_lock_bench():
+    """``benchmarks/foot_lock.py`` as a module: its rigs and measures are what the foot-lock tests check."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "foot_lock.py"
+    spec = importlib.util.spec_from_file_location("foot_lock_benchmark", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -88,7 +88,7 @@ def import_character(path: Path):
 
 
 def measure_sparse(obj, full: dict[str, str], virtual: tuple[str, ...], joints_y, scale: float) -> dict:
-    """``imported_rigs.measure`` for a rig keyed by ``sparse_rig.retarget_sparse`` (some joints virtual).
+    """``imported_rigs.measure`` for a rig keyed by ``retarget.retarget_motion`` (some joints virtual).
 
     Segment angles are split: ``dir_*`` over the driven segments between real joints (as ``measure``);
     ``skipped_*`` over the segments that jump a virtual joint (spine1 -> spine3 past a virtual spine2): the rig

@@ -4,9 +4,6 @@ is the plain retarget."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -19,26 +16,17 @@ from blender_addon import posemath as pm  # noqa: E402
 from blender_addon import retarget  # noqa: E402
 from blender_addon import retarget_math as rm  # noqa: E402
 
-BENCHMARK = Path(__file__).resolve().parents[2] / "benchmarks" / "foot_lock.py"
 LEGS = ((pm.L_HIP, pm.L_KNEE, pm.L_ANKLE, pm.L_FOOT), (pm.R_HIP, pm.R_KNEE, pm.R_ANKLE, pm.R_FOOT))
 
 
-@pytest.fixture(scope="module")
-def bench():
-    spec = importlib.util.spec_from_file_location("foot_lock_benchmark_pin", BENCHMARK)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture
-def target(bpy_scene, bench):
-    return bench.mixamo_rig(bench.target_rest())
+def target(bpy_scene, foot_lock_bench):
+    return foot_lock_bench.mixamo_rig(foot_lock_bench.target_rest())
 
 
-def _retarget(bench, obj, joints, **kw):
+def _retarget(foot_lock_bench, obj, joints, **kw):
     retarget.retarget_motion(obj, joints, name=f"walk {sorted(kw)}", **kw)
-    return bench.evaluated_joints(obj, range(1, len(joints) + 1))
+    return foot_lock_bench.evaluated_joints(obj, range(1, len(joints) + 1))
 
 
 def _touching(contacts):
@@ -51,11 +39,11 @@ def _touching(contacts):
 
 
 @pytest.mark.parametrize("case", ["upstream_012314", "01_walk_turn"])
-def test_the_touching_joint_holds_still_on_a_sliding_walk(bench, target, case):
-    walk = bench.sliding(fixture_motion(case), 1.3)
-    plain = _retarget(bench, target, walk, foot_lock=False)
-    locked = _retarget(bench, target, walk, foot_lock=True)
-    rest = bench.target_rest()
+def test_the_touching_joint_holds_still_on_a_sliding_walk(foot_lock_bench, target, case):
+    walk = foot_lock_bench.sliding(fixture_motion(case), 1.3)
+    plain = _retarget(foot_lock_bench, target, walk, foot_lock=False)
+    locked = _retarget(foot_lock_bench, target, walk, foot_lock=True)
+    rest = foot_lock_bench.target_rest()
     assert np.abs(pm.bone_lengths(locked) - pm.bone_lengths(rest)).max() < 1e-5  # the rig's own bone lengths
     for hip in (pm.PELVIS, pm.L_HIP, pm.R_HIP, pm.SPINE1):  # the lock moves no hip: no jump is added
         assert np.abs(locked[:, hip] - plain[:, hip]).max() < 1e-6
@@ -81,26 +69,26 @@ def test_the_touching_joint_holds_still_on_a_sliding_walk(bench, target, case):
     assert sum(moved[True]) < 0.2 * sum(moved[False]) and sum(moved[False]) > 1.0  # metres slid in contact
 
 
-def test_model_contacts_are_used_and_kept_only_where_the_foot_is_low(bench, target):
+def test_model_contacts_are_used_and_kept_only_where_the_foot_is_low(foot_lock_bench, target):
     walk = fixture_motion("upstream_012314")
     model = rm.foot_contacts(walk, toes=True, speed=np.inf, height=1.0)  # "in contact" everywhere, even in the air
     kept = rm.grounded(model, walk)
     assert kept.mean() < 0.8 * model.mean()
     assert np.array_equal(kept, rm.foot_contacts(walk, toes=True, speed=np.inf))
-    a = _retarget(bench, target, walk, contacts=model)
-    b = _retarget(bench, target, walk, contacts=kept)
+    a = _retarget(foot_lock_bench, target, walk, contacts=model)
+    b = _retarget(foot_lock_bench, target, walk, contacts=kept)
     assert np.abs(a - b).max() < 1e-6  # flags on a raised foot are dropped
     ankles = rm.foot_contacts(walk)  # (T, 2): the ankles only, as before
-    c = _retarget(bench, target, walk, contacts=ankles)
+    c = _retarget(foot_lock_bench, target, walk, contacts=ankles)
     assert np.abs(c - a).max() > 1e-3
     with pytest.raises(ValueError, match="flags"):
         retarget.retarget_motion(target, walk, name="bad", contacts=np.zeros((len(walk), 3), dtype=bool))
 
 
-def test_foot_lock_off_is_the_plain_retarget(bench, target):
-    walk = bench.sliding(fixture_motion("01_walk_turn"), 1.3)
-    off = _retarget(bench, target, walk, foot_lock=False)
-    ignored = _retarget(bench, target, walk, foot_lock=False, contacts=np.ones((len(walk), 4), dtype=bool))
+def test_foot_lock_off_is_the_plain_retarget(foot_lock_bench, target):
+    walk = foot_lock_bench.sliding(fixture_motion("01_walk_turn"), 1.3)
+    off = _retarget(foot_lock_bench, target, walk, foot_lock=False)
+    ignored = _retarget(foot_lock_bench, target, walk, foot_lock=False, contacts=np.ones((len(walk), 4), dtype=bool))
     assert np.abs(off - ignored).max() < 1e-9  # contacts are ignored without the lock
     for j in range(1, pm.NUM_JOINTS):  # every bone points where the motion's does
         if pm.PARENTS[j] in (pm.PELVIS, pm.SPINE3) and j not in (pm.SPINE1, pm.NECK):

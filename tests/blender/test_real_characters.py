@@ -17,7 +17,7 @@ import real_characters as rc  # noqa: E402
 from addon_helpers import fixture_motion  # noqa: E402
 
 from blender_addon import posemath as pm  # noqa: E402
-from blender_addon import retarget  # noqa: E402
+from blender_addon import retarget, sparse_rig  # noqa: E402
 
 BY_KEY = {c.key: c for c in rc.CHARACTERS}
 
@@ -113,12 +113,10 @@ def test_unreal_preset_on_a_full_mannequin_skeleton(bpy_scene, tmp_path, side):
 
 
 def _retarget_sparse(obj, motion: str) -> tuple[tuple[str, ...], dict]:
-    from blender_addon import sparse_rig
-
     _, mapping = retarget.guess_mapping(obj)
     full, virtual = sparse_rig.sparse_mapping(obj, mapping)
     joints = fixture_motion(motion)
-    keyed = sparse_rig.retarget_sparse(obj, joints, name=motion, foot_lock=False)
+    keyed = retarget.retarget_motion(obj, joints, name=motion, foot_lock=False)
     assert keyed.actions[0]["mdd_virtual_joints"] == ", ".join(virtual)
     return virtual, rc.measure_sparse(obj, full, virtual, joints, keyed.actions[0]["mdd_root_scale"])
 
@@ -138,38 +136,27 @@ def test_mannequiny_through_a_virtual_spine_joint(bpy_scene, motion):
 def test_stale_pose_scale_of_an_imported_character_is_reset(bpy_scene):
     """The glTF importer leaves the last evaluated frame of the character's own animation on its pose bones
     (Mannequiny: thigh.l scale 1.026); keying resets it on the keyed bones, else the legs come out long."""
-    from blender_addon import sparse_rig
-
     obj = _load("mannequiny")
     assert tuple(obj.pose.bones["thigh.l"].scale) != (1.0, 1.0, 1.0)
-    sparse_rig.retarget_sparse(obj, fixture_motion("01_walk_turn"), name="walk", foot_lock=False)
+    retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="walk", foot_lock=False)
     assert tuple(obj.pose.bones["thigh.l"].scale) == (1.0, 1.0, 1.0)
 
 
-def test_sparse_retarget_of_a_full_rig_is_the_retarget(bpy_scene):
-    """Nothing virtual: retarget_sparse keys what retarget_motion keys (the male base mesh, same evaluated pose)."""
-    from blender_addon import sparse_rig
-
+def test_a_full_rig_has_no_virtual_joints(bpy_scene):
+    """The male base mesh maps all 22 joints: nothing is virtual, and its action says so."""
     obj = _load("male_base_mesh")
     _, mapping = retarget.guess_mapping(obj)
     assert sparse_rig.sparse_mapping(obj, mapping) == (mapping, ())
-    names = [mapping[j] for j in pm.JOINT_NAMES]
-    joints = fixture_motion("01_walk_turn")
-    retarget.retarget_motion(obj, joints, name="a", foot_lock=True)
-    a = ir.evaluated_heads(obj, names, range(1, 161, 7))
-    sparse_rig.retarget_sparse(obj, joints, name="b", foot_lock=True)
-    b = ir.evaluated_heads(obj, names, range(1, 161, 7))
-    assert np.abs(a - b).max() < 1e-5
+    keyed = retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="a", foot_lock=True)
+    assert "mdd_virtual_joints" not in keyed.actions[0]
 
 
 def test_sparse_retarget_still_names_required_joints(bpy_scene):
-    from blender_addon import sparse_rig
-
     obj = _load("mannequiny")
     _, mapping = retarget.guess_mapping(obj)
     del mapping["L_wrist"], mapping["neck"]
     with pytest.raises(ValueError, match=r"^bone mapping: unmapped required bones: neck, L_wrist$"):
-        sparse_rig.retarget_sparse(obj, fixture_motion("03_jump"), name="jump", mapping=mapping)
+        retarget.retarget_motion(obj, fixture_motion("03_jump"), name="jump", mapping=mapping)
 
 
 def test_stale_pose_scale_is_reset_and_the_pose_exact(bpy_scene):
@@ -191,15 +178,13 @@ def test_stale_pose_scale_is_reset_and_the_pose_exact(bpy_scene):
 def test_sparse_retarget_without_spine_bones_or_collars(bpy_scene, drop):
     """Rigs built without some bones (as RiggedFigure/CesiumMan lack collars and a spine bone): those joints are
     virtual, the rest is keyed; driven segments follow the source, upright, feet on the floor."""
-    from blender_addon import sparse_rig
-
     obj = rc.rig_without(drop)
     preset, mapping = retarget.guess_mapping(obj)
     assert retarget.check_target(obj) == preset == "MIXAMO"  # retarget_motion keys it through sparse_rig
     full, virtual = sparse_rig.sparse_mapping(obj, mapping)
     assert set(virtual) == set(drop)
     joints = fixture_motion("upstream_012314")
-    keyed = sparse_rig.retarget_sparse(obj, joints, name="clip", foot_lock=False)
+    keyed = retarget.retarget_motion(obj, joints, name="clip", foot_lock=False)
     m = rc.measure_sparse(obj, full, virtual, joints, keyed.actions[0]["mdd_root_scale"])
     assert m["dir_max_deg"] < 0.05 and abs(m["lowest_foot_vs_rest_mm"]) < 0.5
     assert m["spine_dir_deg"] < 0.05

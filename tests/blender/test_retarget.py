@@ -10,6 +10,7 @@ pytestmark = pytest.mark.blender
 
 from addon_helpers import build_target_armature as _build  # noqa: E402
 from addon_helpers import fixture_motion, target_rest_y  # noqa: E402
+from imported_rigs import evaluated_heads  # noqa: E402
 
 from blender_addon import keying, retarget  # noqa: E402
 from blender_addon import posemath as pm  # noqa: E402
@@ -17,14 +18,8 @@ from blender_addon import retarget_math as rm  # noqa: E402
 
 
 def _world(obj, bone_names, frames):
-    scene = bpy.context.scene
-    out = np.zeros((len(frames), len(bone_names), 3))
-    for t, f in enumerate(frames):
-        scene.frame_set(int(f))
-        ob = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-        mw = np.array(ob.matrix_world)
-        out[t] = np.array([ob.pose.bones[n].head for n in bone_names]) @ mw[:3, :3].T + mw[:3, 3]
-    return pm.from_blender(out)
+    """World heads of the evaluated pose, in the motion's axes (Y up)."""
+    return pm.from_blender(evaluated_heads(obj, bone_names, frames))
 
 
 def _mixamo_names(prefix="mixamorig:"):
