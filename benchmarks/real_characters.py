@@ -190,16 +190,6 @@ def main(argv: list[str] | None = None) -> int:
             continue
         if rc.sha256(path) != c.sha256:
             raise SystemExit(f"{path}: SHA-256 differs from tests/data/characters/LICENSE.md")
-        if c.missing:  # the rig has no bone for some joint: the add-on refuses it (what it says is the figure)
-            bpy.ops.wm.read_factory_settings(use_empty=True)
-            obj = rc.import_character(path)
-            preset, mapping = retarget.guess_mapping(obj)
-            try:
-                retarget.retarget_motion(obj, fixture_motion(MOTIONS[0]), name="refused")
-                raise SystemExit(f"{c.key}: expected the retarget to refuse it (missing {c.missing})")
-            except ValueError as exc:
-                print(f"| {c.key} | {preset} ({len(mapping)} of 22 joints) | refused: {exc} |")
-                rows.append({"character": c.key, "preset": preset, "mapped": len(mapping), "refused": str(exc)})
         for motion in MOTIONS:
             row = (measure_sparse if c.missing else measure)(c, motion)
             skipped = f"{row['skipped_max_deg']:.2f}" if "skipped_max_deg" in row else "-"
@@ -210,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
                 png = render(row, args.out / f"characters_{c.key}.png")
                 print(f"wrote {png} ({png.stat().st_size // 1024} KB)", file=sys.stderr)
             rows.append({k: v for k, v in row.items() if not k.startswith("_")})
-    print("\nrigs built from the motion's rest without some bones (sparse_rig.retarget_sparse, upstream_012314):")
+    print("\nrigs built from the motion's rest without some bones (virtual joints, upstream_012314):")
     print("| bones left out | pos mean mm | pos max mm | segment max ° | across a virtual joint max ° "
           "| lowest foot vs rest mm |")
     print("|---|---|---|---|---|---|")
