@@ -10,9 +10,8 @@ The characters of ``tests/blender/real_characters.py`` (sources, licences and SH
 * ``upstream_012314``: real HumanML3D joints (``tests/fixtures/humanml3d_repr``, 170 frames);
 * ``01_walk_turn``: the fixtures' walk (template bone lengths, 160 frames).
 
-A character whose rig lacks a bone for some SMPL joint (``Character.missing``) is imported and mapped, and
-the row is what the retarget says when it refuses it; then it is keyed through
-``retarget.retarget_motion`` (those joints virtual) and measured with ``real_characters.measure_sparse``,
+A character whose rig lacks a bone for some SMPL joint (``Character.missing``) is keyed through
+``retarget.retarget_motion`` with those joints virtual and measured with ``real_characters.measure_sparse``,
 which also gives the angle of the segments that jump a virtual joint (the bend the rig cannot make).
 
 Measured on Blender's evaluated pose (``frame_set`` per frame; ``tests/blender/imported_rigs.measure``):
