@@ -275,13 +275,24 @@ def one_line_error(rc: int, err: str) -> bool:
     return rc == 2 and len(lines) == 1 and "Traceback" not in err
 
 
+RETRIES = 4  # fresh starts of a run that ended before its kill, each killed 4x sooner
+
+
 def kill_trial(kind: str, args: list[str], out: Path, ref: dict, ref_seconds: float, kills: int,
                rng: random.Random, tally: Tally, first_at_write: bool = False) -> None:
     tally.runs += 1
     for k in range(kills):
-        proc = start(args, out, *(["--resume"] if k else []))  # --resume on a run with no checkpoint starts it
         delay = None if (k + first_at_write) % 2 else rng.uniform(0.05, 1.0) * ref_seconds
-        if not kill_at(proc, out, kind, delay, deadline=3 * ref_seconds):
+        killed = False
+        for _ in range(RETRIES):
+            proc = start(args, out, *(["--resume"] if k else []))  # --resume on a run with no checkpoint starts it
+            killed = kill_at(proc, out, kind, delay, deadline=3 * ref_seconds)
+            if killed or k or delay is None:
+                break  # a resumed run that finishes first simply ends the trial's kills
+            # the first run was faster than the reference (a quieter machine): start it afresh, kill it sooner
+            shutil.rmtree(out)
+            delay /= 4
+        if not killed:
             break  # it finished before the kill
         tally.faults += 1
         if kind in PER_STEP_LOG:
