@@ -62,7 +62,7 @@ def _train(opts: VQTrainOptions, out: Path, info: ddp.DistInfo, *, resume: bool,
     if not train:
         raise DatasetError(f"{opts.data}: no train clip has >= {opts.window} frames")
     torch.manual_seed(opts.seed)  # the same initial weights for the same seed (and on every rank)
-    model = VQVAE(model_config(opts.config, folder.skeleton.feature_dim))
+    model = _initial_model(opts, folder.skeleton.feature_dim)
     fpt = model.config.frames_per_token
     _, val = load_split(folder, "val", fpt) if folder.has_split("val") else ([], [])
     if opts.val_clips:
@@ -109,6 +109,17 @@ def _train(opts: VQTrainOptions, out: Path, info: ddp.DistInfo, *, resume: bool,
                  stop_after=stop_after, resume_intact=resume_intact, allow_changes=allow_changes)
     _finish(result, model, out, config, info)
     return result
+
+
+def _initial_model(opts: VQTrainOptions, feature_dim: int) -> VQVAE:
+    """A fresh model of ``--config``, or the weights of ``--init`` (fine-tuning a tokenizer on a larger corpus)."""
+    if not opts.init:
+        return VQVAE(model_config(opts.config, feature_dim))
+    model = VQVAE.from_pretrained(opts.init)  # a missing or foreign folder: a one-line CheckpointError
+    if model.config.input_dim != feature_dim:
+        raise DatasetError(f"--init {opts.init}: input_dim {model.config.input_dim} does not match the dataset's "
+                           f"{feature_dim}")
+    return model
 
 
 def _finish(result: FitResult, model: VQVAE, out: Path, config: LoopConfig, info: ddp.DistInfo) -> None:

@@ -15,6 +15,7 @@ class VQTrainOptions(ConfigBase, LoopOptions):
 
     data: str = ""  # dataset folder in HumanML3D layout
     config: str = "default"  # 'default', 'paper' or a VQVAEConfig config.json
+    init: str = ""  # a VQ-VAE folder whose weights (and config) start the run; its normalisation is replaced
     steps: int = 300999  # optimiser steps incl. warm-up (T2M-GPT: 999+300000)
     batch_size: int = 256  # global batch (split among processes)
     window: int = 64  # training window in frames
@@ -42,6 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="dataset folder in HumanML3D layout")
     p.add_argument("--out", required=True, help="run folder: checkpoints/, metrics.jsonl, model/")
     p.add_argument("--config", default=d.config, help="'default', 'paper' or a VQVAEConfig config.json")
+    p.add_argument("--init", default=d.init,
+                   help="start from a trained VQ-VAE folder (its config; the dataset's Mean/Std replace its own)")
     p.add_argument("--steps", type=int, default=d.steps, help="optimiser steps incl. warm-up (T2M-GPT: 999+300000)")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="global batch (split among processes)")
     p.add_argument("--window", type=int, default=d.window, help="training window in frames")
