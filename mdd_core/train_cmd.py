@@ -146,7 +146,7 @@ def prepare(opts: MDDTrainOptions, out: str | Path, info: ddp.DistInfo | None = 
                       schedule="step", warmup_steps=opts.warmup, milestones=tuple(opts.milestones), gamma=opts.gamma,
                       grad_clip=opts.grad_clip, ema_decay=opts.ema_decay, log_every=opts.log_every,
                       val_every=opts.val_every if val_batches else 0, ckpt_every=opts.ckpt_every, seed=opts.seed,
-                      progress=progress, batch_size=opts.batch_size, **loop_options(opts))
+                      progress=progress, batch_size=opts.batch_size, keep_best=opts.select, **loop_options(opts))
     return Trainer(module, schedule, data, sources, text, encoder, vq, loop, info, val_batches, opts.seed)
 
 
@@ -189,7 +189,10 @@ def _train(opts: MDDTrainOptions, out: Path, info: ddp.DistInfo, *, resume: bool
         return result
     weights = None
     last = result.checkpoint or ckpt.latest_checkpoint(out / "checkpoints")  # None: resumed a finished run
-    if trainer.loop.ema_decay > 0 and last is not None:
+    if opts.select:
+        weights, best = ckpt.read_best(out / ckpt.BEST)
+        summary = f"chosen: step {best['step']} ({best['metric']} {best['value']:.4g}); at the end: {summary}"
+    elif trainer.loop.ema_decay > 0 and last is not None:
         _, tensors, _ = ckpt.read_checkpoint(last)
         weights = {k[len("ema/"):]: v for k, v in tensors.items() if k.startswith("ema/")}
     target = Path(opts.pipeline_out) if opts.pipeline_out else out / "pipeline"

@@ -34,6 +34,7 @@ class MDDTrainOptions(ConfigBase, LoopOptions):
     token_aug: bool = False  # drop one token at head or tail with prob 1/3 (DEV)
     val_every: int = 1000
     val_items: int = 256  # val items per validation (in order)
+    select: str = ""  # "val_loss": the pipeline of the step with the lowest validation loss ("" = the last step)
     ckpt_every: int = 1000
     log_every: int = 50
     text_batch: int = 64  # captions per backbone batch when caching
@@ -73,6 +74,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spans", choices=SPAN_RULES, default=d.spans,
                    help="sub-span captions: t2m-gpt keeps every non-empty span (T2M-GPT's token training); "
                         "min-length drops spans shorter than the shortest clip (10 tokens on SMPL-22)")
+    p.add_argument("--select", choices=("", "val_loss"), default=d.select,
+                   help="val_loss: write the pipeline of the validated step with the lowest validation loss "
+                        "(OUT/best), not of the last step")
     p.add_argument("--token-aug", action="store_true", help="drop one token at head or tail with prob 1/3 (DEV)")
     p.add_argument("--val-every", type=int, default=d.val_every)
     p.add_argument("--val-items", type=int, default=d.val_items, help="val items per validation (in order)")

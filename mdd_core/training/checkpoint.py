@@ -186,6 +186,35 @@ def write_checkpoint(
     return folder
 
 
+BEST = "best"  # beside checkpoints/: the weights of the best validation so far (LoopConfig.keep_best)
+
+
+def update_best(folder: str | os.PathLike, step: int, weights: Mapping[str, torch.Tensor], metric: str,
+                value: float) -> bool:
+    """Write ``weights`` to ``folder`` (model.safetensors + best.json) when ``value`` of ``metric`` is below the
+    stored one, or the stored one is of this step or later (a resumed run validating the same step again).
+    An output of the run for choosing a checkpoint by validation, not training state."""
+    folder = Path(folder)
+    info_path = folder / "best.json"
+    if info_path.is_file():
+        old = read_json(info_path)
+        if old.get("metric") == metric and value >= old["value"] and step > old["step"]:
+            return False
+    with atomic_folder(folder) as tmp:
+        save_tensors(tmp / "model.safetensors", dict(weights), metadata={"format": "pt"})
+        body = {"metric": metric, "value": float(value), "step": int(step)}
+        (tmp / "best.json").write_text(json.dumps(body, indent=1) + "\n", encoding="utf-8")
+    return True
+
+
+def read_best(folder: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """(weights, best.json) of a folder written by :func:`update_best`; CheckpointError when there is none."""
+    folder = Path(folder)
+    if not (folder / "best.json").is_file():
+        raise CheckpointError(f"{folder}: no best weights (the run validated no step with that metric)")
+    return load_tensors(folder / "model.safetensors"), read_json(folder / "best.json")
+
+
 def check_checkpoint(folder: str | os.PathLike) -> dict:
     """state.json of a checkpoint folder after checking its format and every file's checksum."""
     folder = Path(folder)

@@ -70,6 +70,7 @@ class LoopConfig(ConfigBase):
     val_every: int = 1000  # 0 = never
     ckpt_every: int = 1000
     keep_checkpoints: int = 2
+    keep_best: str = ""  # a validation metric (lower is better): its best weights go to out_dir/best ("" = off)
     seed: int = 0
     progress: bool = True
     batch_size: int = 0  # the global batch, for the logs and the resume check (0 = not given)
@@ -432,6 +433,9 @@ def fit(
                         val = _run_validation(model, ema, validate, step)
                         log.log(step, val)
                         metrics.update(val)
+                        if config.keep_best in val:  # the validated weights: the EMA ones when on
+                            ckpt.update_best(out_dir / ckpt.BEST, step, ema.state_dict() if ema else
+                                             model.state_dict(), config.keep_best, val[config.keep_best])
                     barrier(info)
                 # the stop flag: every step alone; under DDP agreed by all ranks (a host sync) at log steps
                 if not info.distributed or at_log or step % config.ckpt_every == 0:

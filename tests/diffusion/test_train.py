@@ -24,7 +24,7 @@ from mdd_core.diffusion.schedule import ScheduleConfig
 from mdd_core.errors import CheckpointError
 from mdd_core.pipeline import MDDPipeline
 from mdd_core.text.hsa import HSAConfig, HSATextEncoder
-from mdd_core.training.checkpoint import latest_checkpoint, read_checkpoint
+from mdd_core.training.checkpoint import latest_checkpoint, read_best, read_checkpoint, update_best
 from mdd_core.vq.model import VQVAE, VQVAEConfig
 from mdd_core.vq.tokenize import TokenSplit, write_cache
 
@@ -233,6 +233,33 @@ def test_run_writes_a_pipeline_with_ema_weights_and_licences(work, tmp_path, cap
     assert result.joints.shape == (2, 48, 22, 3) and np.isfinite(result.joints).all()
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert any("val_acc_t0-1" in r for r in rows)
+
+
+def test_select_val_loss_writes_the_pipeline_of_the_best_validated_step(work, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert train.run(make_args(work, out, "--steps", "6", "--val-every", "2", "--select", "val_loss")) == 0
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    val = {r["step"]: r["val_loss"] for r in rows if "val_loss" in r}
+    best_step = min(val, key=val.get)
+    best = json.loads((out / "best" / "best.json").read_text())
+    assert best == {"metric": "val_loss", "value": pytest.approx(val[best_step]), "step": best_step}
+    assert f"chosen: step {best_step}" in capsys.readouterr().out
+    weights, _ = read_best(out / "best")
+    pipe = MDDPipeline.from_pretrained(out / "pipeline")
+    for name, value in pipe.denoiser.state_dict().items():
+        assert torch.equal(value, weights[f"denoiser.{name}"]), name
+
+
+def test_update_best_keeps_the_lowest_and_lets_a_resumed_step_rewrite(tmp_path):
+    w = {"x": torch.zeros(2)}
+    assert update_best(tmp_path / "b", 10, w, "val_loss", 0.5)
+    assert not update_best(tmp_path / "b", 20, {"x": torch.ones(2)}, "val_loss", 0.6)
+    assert update_best(tmp_path / "b", 30, {"x": torch.ones(2)}, "val_loss", 0.4)
+    assert update_best(tmp_path / "b", 30, {"x": torch.full((2,), 2.0)}, "val_loss", 0.45)  # step 30 again
+    weights, info = read_best(tmp_path / "b")
+    assert info["step"] == 30 and torch.equal(weights["x"], torch.full((2,), 2.0))
+    with pytest.raises(CheckpointError, match="no best weights"):
+        read_best(tmp_path / "none")
 
 
 def test_tokens_from_other_vq_weights_are_refused(work, encoder, tmp_path):

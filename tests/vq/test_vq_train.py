@@ -84,6 +84,22 @@ def test_mpjpe_definitions():
     assert np.isclose(aligned, 0, atol=1e-6) and np.isclose(glob, 100)
 
 
+def test_init_starts_from_a_trained_model_with_the_dataset_normalisation(synthetic_dataset, tmp_path):
+    assert train.run(_args(synthetic_dataset, tmp_path / "a", tmp_path, "--steps", "10")) == 0
+    start = VQVAE.from_pretrained(tmp_path / "a" / "model")
+    start.set_normalization(start.mean + 1.0, start.std * 2.0)  # as if it came from another dataset
+    start.save_pretrained(tmp_path / "start")
+    model = train._initial_model(train.VQTrainOptions(init=str(tmp_path / "start")), start.config.input_dim)
+    assert all(torch.equal(v, start.state_dict()[k]) for k, v in model.state_dict().items())
+    assert train.run(_args(synthetic_dataset, tmp_path / "b", tmp_path, "--steps", "10", "--init",
+                           str(tmp_path / "start"))) == 0
+    tuned = VQVAE.from_pretrained(tmp_path / "b" / "model")
+    mean, _ = HumanML3DFolder(synthetic_dataset).mean_std()
+    assert np.allclose(tuned.mean.numpy(), mean)
+    with pytest.raises(CheckpointError, match="folder not found"):
+        train.run(_args(synthetic_dataset, tmp_path / "c", tmp_path, "--init", str(tmp_path / "missing")))
+
+
 def test_errors_name_the_input(synthetic_dataset, tmp_path):
     with pytest.raises(DatasetError, match="no train clip"):
         train.run(_args(synthetic_dataset, tmp_path / "r", tmp_path, "--window", "400"))
