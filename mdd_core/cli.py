@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train-vq": ("mdd_core.vq.train", "train the motion VQ-VAE (tokenizer) on a HumanML3D-layout dataset"),
     "tokenize": ("mdd_core.vq.tokenize", "encode a dataset into a token cache with a trained VQ-VAE"),
     "train": ("mdd_core.train_cmd", "train the HSA text head and the denoiser on token caches"),
+    "train-peer": ("mdd_core.peers.train",
+                   "train a peer on the token caches: AR (T2M-GPT-style) or masked (MoMask-style)"),
     "train-eval": ("mdd_core.evaluation.train", "train Guo et al.'s text-motion evaluator on a dataset"),
     "curves": ("mdd_core.training.curves", "plot training curves of runs (metrics.jsonl) to a PNG"),
     "eval": ("mdd_core.eval_cmd", "score real motion, the VQ-VAE and pipelines (Table 2 protocol)"),

@@ -5,10 +5,12 @@
     mdd eval --model MODEL --dataset DATASET --evaluator EVALUATOR [--rows real,vq,mdd,retrieval]
              [--scales 0,1,2] [--steps 100,20] [--replications 20] [--mm-texts all|100|none] [--out DIR]
     mdd eval --vq VQ_FOLDER --dataset DATASET --official-evaluator T2M_CHECKPOINTS --glove GLOVE --rows real,vq
+    mdd eval --rows real --peer runs/ar/pipeline --peer runs/masked/pipeline [--peer-scale 3] [--peer-iterations 10] ...
 
 Rows: ``real`` (real motion), ``vq`` (the VQ-VAE's reconstruction: ``--vq`` or the first model's),
 ``mdd`` (one row per model x scale x steps, ground-truth lengths), ``retrieval`` (the training motion
-whose caption is nearest under the first model's HSA encoder). The evaluator is a folder written by
+whose caption is nearest under the first model's HSA encoder); each ``--peer`` (a ``mdd train-peer``
+pipeline) adds one row after them, at the ground-truth lengths as MDD. The evaluator is a folder written by
 ``mdd train-eval`` (``--evaluator``) or Guo et al.'s released checkpoint with its GloVe folder
 (``--official-evaluator``, ``--glove``). Prints the Markdown table and writes ``OUT/table.md`` and
 ``OUT/results.json`` (each atomically). Every argument is checked before anything loads.
@@ -30,6 +32,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     d = ProtocolOptions()
     p.add_argument("--model", type=Path, action="append", default=[],
                    help="pipeline folder (repeat for ablations: one set of MDD rows per model)")
+    p.add_argument("--peer", type=Path, action="append", default=[],
+                   help="peer pipeline folder written by mdd train-peer (repeatable): one row each, GT lengths")
+    p.add_argument("--peer-scale", type=float, default=None,
+                   help="guidance scale of the masked peers (default: the folder's; AR peers keep theirs, 0)")
+    p.add_argument("--peer-iterations", type=int, default=None,
+                   help="decoding iterations of the masked peers (default: the folder's, 10)")
     p.add_argument("--vq", type=Path, default=None, help="VQ-VAE folder for the vq row (default: the first model's)")
     p.add_argument("--dataset", type=Path, required=True, help="dataset folder in HumanML3D layout")
     p.add_argument("--split", default="test", help="split to score (default: %(default)s)")
@@ -93,8 +101,8 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], ProtocolOption
     needs_model = [r for r in rows if r in ("mdd", "retrieval")]
     if needs_model and not args.model:
         raise ValueError(f"--rows {','.join(needs_model)} needs --model (a pipeline folder)")
-    if "vq" in rows and not args.model and args.vq is None:
-        raise ValueError("--rows vq needs --vq (a VQ-VAE folder) or --model")
+    if "vq" in rows and not args.model and args.vq is None and not args.peer:
+        raise ValueError("--rows vq needs --vq (a VQ-VAE folder), --model or --peer")
     if (args.evaluator is None) == (args.official_evaluator is None):
         raise ValueError("give exactly one of --evaluator (a mdd train-eval folder) and --official-evaluator")
     if args.official_evaluator is not None and args.glove is None:
@@ -106,6 +114,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], ProtocolOption
                                                                (args.glove, "--glove")]:
         if path is not None and not path.is_dir():
             raise ValueError(f"{flag} {path}: folder not found")
+    check_peers(args)
     if args.official_evaluator is not None and not args.official_evaluator.exists():
         raise ValueError(f"--official-evaluator {args.official_evaluator}: not found")
     if "mdd" not in rows and (args.scales or args.steps):
@@ -125,6 +134,44 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], ProtocolOption
                               mm_texts=_mm_texts(args.mm_texts), mm_repeats=args.mm_repeats, mm_times=args.mm_times,
                               seed=args.seed, physics=not args.no_physics)
     return rows, options
+
+
+def check_peers(args: argparse.Namespace) -> None:
+    """``--peer`` folders must be peer pipelines (their model_index.json is read, nothing loads); the peer
+    flags need one."""
+    from mdd_core.peers.pipeline import peer_sampling
+
+    for path in args.peer:
+        if not path.is_dir():
+            raise ValueError(f"--peer {path}: folder not found")
+        peer_sampling(path)
+    if not args.peer and (args.peer_scale is not None or args.peer_iterations is not None):
+        raise ValueError("--peer-scale and --peer-iterations apply to peer rows; add --peer")
+    if args.peer_scale is not None and not args.peer_scale >= 0:
+        raise ValueError(f"--peer-scale must be >= 0, got {args.peer_scale}")
+    if args.peer_iterations is not None and not 1 <= args.peer_iterations <= 100:
+        raise ValueError(f"--peer-iterations must be 1..100, got {args.peer_iterations}")
+
+
+def peer_sources(args: argparse.Namespace, peers: list, max_rows: int) -> list:
+    """One row per ``--peer`` pipeline at the ground-truth lengths (the regime MDD is evaluated in)."""
+    from mdd_core.evaluation.protocol import pipeline_source
+
+    sources = []
+    for path, pipe in peers:
+        tag = f" [{Path(path).name}]" if len(peers) > 1 else ""
+        if pipe.kind == "ar":
+            scale, steps = float(pipe.sampling["scale"]), None
+            guided = f", s = {scale:g}" if scale > 0 else ""
+            name = f"AR peer (T2M-GPT-style{guided}){tag}"
+            what = f"AR peer, next-token sampling, exactly frames / 4 tokens (END masked), guidance {scale:g}"
+        else:
+            scale = float(pipe.sampling["scale"] if args.peer_scale is None else args.peer_scale)
+            steps = int(pipe.sampling["steps"] if args.peer_iterations is None else args.peer_iterations)
+            name = f"Masked peer (MoMask-style, {steps} iterations, s = {scale:g}){tag}"
+            what = f"masked peer, {steps} decoding iterations, guidance scale {scale:g}, GT lengths"
+        sources.append(pipeline_source(pipe, scale, steps, name=name, max_rows=max_rows, description=what))
+    return sources
 
 
 def build_sources(args: argparse.Namespace, rows: list[str], test, folder, device: str) -> list:
@@ -147,12 +194,24 @@ def build_sources(args: argparse.Namespace, rows: list[str], test, folder, devic
             raise ValueError(f"--model {path}: makes {pipe.skeleton.name} motion, --dataset {folder.root} is "
                              f"{folder.info.skeleton}")
         pipes.append((path, pipe))
+    from mdd_core.peers.pipeline import PeerPipeline
+
+    peers = []
+    for path in getattr(args, "peer", []):
+        peer = PeerPipeline.from_pretrained(path, device=device)
+        if peer.skeleton.name != folder.info.skeleton:
+            raise ValueError(f"--peer {path}: makes {peer.skeleton.name} motion, --dataset {folder.root} is "
+                             f"{folder.info.skeleton}")
+        peers.append((path, peer))
     sources = []
     for row in rows:
         if row == "real":
             sources.append(real_source(test))
         elif row == "vq":
-            vq = VQVAE.from_pretrained(args.vq, device=device) if args.vq is not None else pipes[0][1].vq_vae
+            if args.vq is not None:
+                vq = VQVAE.from_pretrained(args.vq, device=device)
+            else:
+                vq = (pipes[0][1] if pipes else peers[0][1]).vq_vae
             sources.append(vq_source(test, vq))
         elif row == "retrieval":
             from mdd_core.evaluation.baselines import retrieval_source
@@ -166,7 +225,7 @@ def build_sources(args: argparse.Namespace, rows: list[str], test, folder, devic
                     for scale in args.scale_list or [pipe.sampling["scale"]]:
                         sources.append(pipeline_source(pipe, float(scale), int(steps), max_rows=args.max_rows,
                                                        name=f"{tag} (s = {scale:g}, {steps} steps)"))
-    return sources
+    return sources + peer_sources(args, peers, args.max_rows)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -198,4 +257,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["ROWS", "add_arguments", "check_arguments", "build_sources", "run"]
+__all__ = ["ROWS", "add_arguments", "check_arguments", "check_peers", "build_sources", "peer_sources", "run"]

@@ -186,14 +186,16 @@ def vq_source(test: TestSet, vq_vae: Any, name: str = "VQ-VAE (reconstruction)")
     return MotionSource(name, generate, False, "encode -> decode of the ground-truth crop")
 
 
-def pipeline_source(pipe: Any, scale: float, steps: int, *, name: str | None = None,
-                    max_rows: int = 1024) -> MotionSource:
+def pipeline_source(pipe: Any, scale: float, steps: int | None, *, name: str | None = None,
+                    max_rows: int = 1024, description: str | None = None) -> MotionSource:
     """An MDD pipeline at guidance scale ``scale`` with ``steps`` steps, given the ground-truth lengths.
 
     All samples of all prompts of a pool go through the pipeline in batched calls of at most
     ``max_rows`` rows. A length below the pipeline's minimum (36 frames can occur: (⌊40/4⌋−1)·4) is
     generated at the minimum and cut to the ground-truth length; one above its maximum (a model with
     fewer than 49 token positions) is generated at the maximum, shorter than the ground truth.
+    Any pipeline with MDDPipeline's call works, e.g. ``mdd_core.peers.pipeline.PeerPipeline`` (whose AR
+    kind takes ``steps=None``).
     """
     if max_rows < 1:
         raise ValueError(f"max_rows must be positive, got {max_rows}")
@@ -210,7 +212,8 @@ def pipeline_source(pipe: Any, scale: float, steps: int, *, name: str | None = N
         return out
 
     label = name or f"MDD (s = {scale:g}, {steps} steps)"
-    return MotionSource(label, generate, True, f"pipeline, guidance scale {scale:g}, {steps} steps, GT lengths")
+    return MotionSource(label, generate, True,
+                        description or f"pipeline, guidance scale {scale:g}, {steps} steps, GT lengths")
 
 
 # -- the evaluator ---------------------------------------------------------------------------------
