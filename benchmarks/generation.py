@@ -26,6 +26,12 @@ and 10 steps for the configurations in ``--configs`` (default, paper), each as a
 100-step run of the same configuration and sample count measured in the same process; and the
 FLOPs of one guided forward counted by ``torch.utils.flop_counter`` next to the analytic count.
 
+``--peers random`` (or ``--peers AR_DIR,MASKED_DIR``: ``mdd train-peer`` pipelines) times only the peers of
+issue 18 beside MDD: the whole call for 1 and 4 samples of 196 frames, each peer at its stored defaults
+(AR: 49 next-token steps, unguided; masked: 10 iterations, guided), MDD at 100 steps with guidance s = 2.5,
+and each peer's ratio to MDD's 100-step time for the same samples, measured in the same process. With
+``random``, peers of the default size (4 x 192, the default denoiser's) with random weights.
+
 Each line prints the time, the ratio to the paper forward measured here, GFLOP, utilisation of the
 measured matmul rate, and the process's peak memory so far. Other processes on the machine slow
 everything down (PERF.md); the ratios are what compare across runs.
@@ -299,6 +305,48 @@ def compare_parts(rev: str, repeats: int) -> None:
         print(f"{name:46s} {t_old:9.0f} {t_new:9.0f} {t_new / t_old:9.2f}  {'yes' if same else 'NO'}")
 
 
+def random_peers(device: torch.device) -> list[tuple[str, object]]:
+    """An AR and a masked peer of the default size with random weights (compute does not depend on training)."""
+    from mdd_core.peers.ar import ARConfig, ARTransformer
+    from mdd_core.peers.masked import MaskedConfig, MaskedTransformer
+    from mdd_core.peers.pipeline import PeerPipeline
+
+    torch.manual_seed(0)
+    vq, text = VQVAE(VQVAEConfig.default()), HSATextEncoder(HSAConfig.default())
+    ar = PeerPipeline(vq, text, ARTransformer(ARConfig())).to(device)
+    masked = PeerPipeline(vq, text, MaskedTransformer(MaskedConfig())).to(device)
+    return [("AR peer (random, default size)", ar), ("masked peer (random, default size)", masked)]
+
+
+def peer_latency(spec: str, device: torch.device, repeats: int, sample_counts=(1, 4)) -> None:
+    """Seconds per call of each peer and of MDD at 100 steps (196 frames), and the peer / MDD ratio."""
+    from mdd_core.peers.pipeline import PeerPipeline
+
+    if spec == "random":
+        peers = random_peers(device)
+    else:
+        peers = [(f"{PeerPipeline.from_pretrained(p).kind} peer [{p}]", PeerPipeline.from_pretrained(p, device=device))
+                 for p in (x.strip() for x in spec.split(",")) if p]
+    mdd = default_pipeline(device)
+    prompt = "a person walks forward and waves with the right hand"
+    print(f"\npeers beside MDD (default size, random weights), 196 frames, median of {repeats}")
+    print(f"{'pipeline':58s} {'samples':>7s} {'seconds':>9s} {'x MDD 100':>9s}  peak memory")
+    with torch.inference_mode():
+        for samples in sample_counts:
+            base = timed(lambda samples=samples: mdd(prompt, 196, samples=samples, scale=2.5, steps=100, seed=0),
+                         repeats, device)
+            print(f"{'MDD, 100 steps, guided (s = 2.5)':58s} {samples:7d} {base:9.3f} {1.0:9.2f}  "
+                  f"{peak_memory_mb(device)}")
+            for label, pipe in peers:
+                sampling = pipe.sampling
+                what = (f"{sampling['steps']} iterations, s = {sampling['scale']:g}" if pipe.kind == "masked"
+                        else f"49 steps, s = {sampling['scale']:g}")
+                seconds = timed(lambda pipe=pipe, samples=samples: pipe(prompt, 196, samples=samples, seed=0),
+                                repeats, device)
+                print(f"{label + ', ' + what:58s} {samples:7d} {seconds:9.3f} {seconds / base:9.2f}  "
+                      f"{peak_memory_mb(device)}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=2)
@@ -312,9 +360,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=5, help="alternating A/B rounds of --ab")
     p.add_argument("--parts", action="store_true", help="with --ab: time each changed function instead")
     p.add_argument("--seeds", type=int, default=3, help="seeds whose tokens --ab compares")
+    p.add_argument("--peers", metavar="random|AR_DIR,MASKED_DIR",
+                   help="only time the peers (issue 18) beside MDD's 100 steps: random default-size ones or folders")
     args = p.parse_args(argv)
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
+    if args.peers:
+        peer_latency(args.peers, device, args.repeats)
+        return 0
     if args.ab and args.parts:
         compare_parts(args.ab, max(args.repeats, 20))
         return 0
