@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from mdd_core.config import ConfigBase
-from mdd_core.diffusion.data import SPAN_RULES, MixedTokenData, Source, TokenBatch, training_data_record
+from mdd_core.diffusion.data import SPAN_RULES, MixedTokenData, Source, TokenBatch, parse_source, training_data_record
 from mdd_core.diffusion.train_data import text_cache, token_sources
 from mdd_core.diffusion.train_module import text_config
 from mdd_core.peers.ar import ARConfig
@@ -163,8 +163,8 @@ class PeerTrainer:
         total, acc, n = 0.0, 0.0, 0
         for batch in self.val_batches:
             batch = batch.to(self.info.device)
-            loss, metrics = self.module(batch.tokens, batch.lengths, batch.text_states, batch.text_mask,
-                                        batch.drop, generator=gen)
+            loss, metrics = model(batch.tokens, batch.lengths, batch.text_states, batch.text_mask, batch.drop,
+                                  generator=gen)
             total, acc, n = total + float(loss), acc + float(metrics["acc"]), n + 1
         model.train(was_training)
         return {"val_loss": total / max(n, 1), "val_acc": acc / max(n, 1)}
@@ -197,7 +197,7 @@ def prepare(opts: PeerTrainOptions, out: str | Path, info: ddp.DistInfo | None =
     info = info or ddp.DistInfo()
     vq = VQVAE.from_pretrained(opts.vq)
     sources, skeleton = token_sources(opts.sources, vq, opts.spans)
-    given_drop = [s.caption_drop for s in (_spec(x) for x in opts.sources)]
+    given_drop = [s.caption_drop for s in (parse_source(x) for x in opts.sources)]
     for source, spec_drop in zip(sources, given_drop, strict=True):
         if opts.caption_drop is not None:
             source.caption_drop = opts.caption_drop
@@ -224,12 +224,6 @@ def prepare(opts: PeerTrainOptions, out: str | Path, info: ddp.DistInfo | None =
                       val_every=opts.val_every if val_batches else 0, ckpt_every=opts.ckpt_every, seed=opts.seed,
                       progress=progress, batch_size=opts.batch_size, **loop_options(opts))
     return PeerTrainer(opts, module, data, sources, text, encoder, vq, loop, info, val_batches)
-
-
-def _spec(text: str):
-    from mdd_core.diffusion.data import parse_source
-
-    return parse_source(text)
 
 
 def train_peer(opts: PeerTrainOptions, out: str | Path, *, resume: bool = False, resume_intact: bool = False,
@@ -305,7 +299,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     opts = PeerTrainOptions.from_args(args)  # checks the numbers before anything loads
     for spec in opts.sources:
-        _spec(spec)
+        parse_source(spec)
     result = train_peer(opts, args.out, resume=args.resume or args.resume_intact, resume_intact=args.resume_intact,
                         stop_after=args.stop_after, allow_changes=args.allow_changes, device=args.device,
                         progress=not args.no_progress)

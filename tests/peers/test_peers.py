@@ -241,7 +241,11 @@ def test_train_peer_end_to_end_and_eval_rows(work, tmp_path, encoder, monkeypatc
     trainer = prepare(opts, tmp_path / "masked", encoder=encoder, progress=False)
     assert [s.caption_drop for s in trainer.sources] == [0.1]
     trainer.fit(tmp_path / "masked")
-    trainer.pipeline().save_pretrained(tmp_path / "masked" / "pipeline")
+    pipe = trainer.pipeline()
+    trained = {**{f"head.{k}": v for k, v in pipe.text_encoder.head.state_dict().items()},
+               **{f"peer.{k}": v for k, v in pipe.peer.state_dict().items()}}
+    assert all(torch.equal(trained[k], v) for k, v in trainer.module.state_dict().items())  # the trained weights
+    pipe.save_pretrained(tmp_path / "masked" / "pipeline")
 
     p = argparse.ArgumentParser()
     eval_cmd.add_arguments(p)
