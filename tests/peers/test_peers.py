@@ -267,3 +267,23 @@ def test_train_peer_end_to_end_and_eval_rows(work, tmp_path, encoder, monkeypatc
                         "--peer", str(tmp_path / "ds")])
     with pytest.raises(Exception, match="not a peer pipeline"):
         eval_cmd.check_arguments(bad)
+
+
+def test_flag_defaults_are_the_options_defaults():
+    p = argparse.ArgumentParser()
+    from mdd_core.peers import train
+
+    train.add_arguments(p)
+    args = p.parse_args(["--kind", "masked", "--vq", "V", "--source", "S", "--out", "O"])
+    assert PeerTrainOptions.from_args(args) == PeerTrainOptions(kind="masked", vq="V", sources=("S",))
+
+
+def test_stopped_and_resumed_run_ends_with_the_same_weights(work, tmp_path):
+    assert cli.main(argv(work, "ar", tmp_path / "whole")) == 0
+    assert cli.main(argv(work, "ar", tmp_path / "parts", "--stop-after", "1")) == 0
+    assert not (tmp_path / "parts" / "pipeline").exists()
+    assert cli.main(argv(work, "ar", tmp_path / "parts", "--resume")) == 0
+    a, b = (PeerPipeline.from_pretrained(tmp_path / run / "pipeline") for run in ("whole", "parts"))
+    for x, y in zip(a.peer.state_dict().values(), b.peer.state_dict().values(), strict=True):
+        assert torch.equal(x, y)
+    assert torch.equal(a.text_encoder.head.layer_logits, b.text_encoder.head.layer_logits)
