@@ -31,7 +31,8 @@ from torch import nn
 
 from mdd_core.config import ConfigBase
 from mdd_core.diffusion.denoiser import TextCache
-from mdd_core.peers.blocks import Trunk, causal_mask, check_lengths, guided, sample, with_null
+from mdd_core.peers.blocks import Trunk, causal_mask
+from mdd_core.peers.sampling import check_lengths, guided, sample, with_null
 from mdd_core.pretrained import PretrainedMixin
 
 

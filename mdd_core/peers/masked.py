@@ -27,16 +27,8 @@ from torch import nn
 
 from mdd_core.config import ConfigBase
 from mdd_core.diffusion.denoiser import TextCache
-from mdd_core.peers.blocks import (
-    Trunk,
-    check_lengths,
-    cosine_share,
-    guided,
-    masked_counts,
-    padding_mask,
-    sample,
-    with_null,
-)
+from mdd_core.peers.blocks import Trunk, padding_mask
+from mdd_core.peers.sampling import check_lengths, cosine_share, guided, masked_counts, sample, with_null
 from mdd_core.pretrained import PretrainedMixin
 
 DEFAULT_ITERATIONS = 10  # MoMask's base-layer iterations

@@ -51,7 +51,7 @@ PEER_CLASSES: dict[str, type] = {"ar": ARTransformer, "masked": MaskedTransforme
 SHARED_COMPONENTS = {"vq_vae": ("mdd_core.vq.model", "VQVAE"), "text_encoder": ("mdd_core.text.hsa", "HSATextEncoder")}
 MAX_ITERATIONS = 100
 # Sampling defaults written to model_index.json: T2M-GPT samples unguided at temperature 1; MoMask's base
-# layer decodes in 10 iterations with cond_scale 4 (s = 3 in MDD's convention, see blocks.guided).
+# layer decodes in 10 iterations with cond_scale 4 (s = 3 in MDD's convention, see sampling.guided).
 DEFAULT_SAMPLING: dict[str, dict[str, Any]] = {
     "ar": {"scale": 0.0, "temperature": 1.0, "top_k": 0},
     "masked": {"scale": DEFAULT_SCALE, "steps": DEFAULT_ITERATIONS, "temperature": 1.0, "top_k": 0},

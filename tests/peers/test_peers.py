@@ -15,9 +15,9 @@ from test_train import PATTERNS, K, tiny_vq, write_source
 from mdd_core import cli, eval_cmd
 from mdd_core.evaluation.protocol import EvalItem
 from mdd_core.peers.ar import ARConfig, ARTransformer
-from mdd_core.peers.blocks import masked_counts
 from mdd_core.peers.masked import MaskedConfig, MaskedTransformer
 from mdd_core.peers.pipeline import PeerPipeline
+from mdd_core.peers.sampling import masked_counts
 from mdd_core.peers.train import PeerTrainConfig, PeerTrainModule, PeerTrainOptions, prepare
 from mdd_core.text.hsa import HSAConfig, HSATextEncoder
 
