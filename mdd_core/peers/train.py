@@ -27,6 +27,7 @@ from torch import nn
 
 from mdd_core.config import ConfigBase
 from mdd_core.diffusion.data import MixedTokenData, Source, TokenBatch, parse_source, training_data_record
+from mdd_core.diffusion.denoiser import DenoiserConfig
 from mdd_core.diffusion.train_data import text_cache, token_sources
 from mdd_core.diffusion.train_module import text_config
 from mdd_core.peers.ar import ARConfig
@@ -76,7 +77,9 @@ def peer_config(kind: str, spec: str, num_codes: int, condition_dim: int) -> ARC
     or a JSON that must fit them."""
     cls = CONFIG_CLASSES[kind]
     if spec == "default":
-        return cls(num_codes=num_codes, condition_dim=condition_dim)
+        d = DenoiserConfig.default()  # the same CPU cost per step as MDD's default denoiser
+        return cls(num_codes=num_codes, condition_dim=condition_dim, num_layers=d.num_layers, width=d.width,
+                   num_heads=d.num_heads, mlp_ratio=d.mlp_ratio, max_positions=d.max_positions)
     cfg = cls.load(spec)
     if cfg.num_codes != num_codes or cfg.condition_dim != condition_dim:
         raise ValueError(f"--peer-config {spec}: num_codes {cfg.num_codes} / condition_dim {cfg.condition_dim} must "

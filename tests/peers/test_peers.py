@@ -18,7 +18,7 @@ from mdd_core.peers.ar import ARConfig, ARTransformer
 from mdd_core.peers.masked import MaskedConfig, MaskedTransformer
 from mdd_core.peers.pipeline import PeerPipeline
 from mdd_core.peers.sampling import masked_counts
-from mdd_core.peers.train import PeerTrainConfig, PeerTrainModule, PeerTrainOptions, prepare
+from mdd_core.peers.train import PeerTrainConfig, PeerTrainModule, PeerTrainOptions, peer_config, prepare
 from mdd_core.text.hsa import HSAConfig, HSATextEncoder
 
 D = 32  # text width of the tiny models
@@ -287,3 +287,22 @@ def test_stopped_and_resumed_run_ends_with_the_same_weights(work, tmp_path):
     for x, y in zip(a.peer.state_dict().values(), b.peer.state_dict().values(), strict=True):
         assert torch.equal(x, y)
     assert torch.equal(a.text_encoder.head.layer_logits, b.text_encoder.head.layer_logits)
+
+
+@pytest.mark.parametrize("kind", ["ar", "masked"])
+def test_default_peer_has_the_default_denoiser_shape(kind):
+    from mdd_core.diffusion.denoiser import DenoiserConfig
+
+    d, cfg = DenoiserConfig.default(), peer_config(kind, "default", 512, 192)
+    assert (cfg.num_layers, cfg.width, cfg.num_heads, cfg.mlp_ratio) == (d.num_layers, d.width, d.num_heads,
+                                                                         d.mlp_ratio)
+    assert cfg.max_tokens == (49 if kind == "ar" else 50)  # >= 196 frames (the AR peer's 50 positions hold BOS)
+
+
+def test_ar_pipeline_predicts_the_length_without_frames(encoder):
+    pipe = tiny_pipeline("ar", encoder)
+    out = pipe("a person walks forward", samples=3, seed=0)
+    assert all(pipe.min_frames <= n <= pipe.max_frames and n % 4 == 0 for n in out.lengths)
+    assert out.features.shape[1] == max(out.lengths)
+    with pytest.raises(ValueError, match="frames and seconds"):
+        tiny_pipeline("masked", encoder)("a person walks forward", seed=0)
