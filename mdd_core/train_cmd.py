@@ -187,14 +187,9 @@ def _train(opts: MDDTrainOptions, out: Path, info: ddp.DistInfo, *, resume: bool
     if result.interrupted or result.step < trainer.loop.total_steps:
         print(f"train: stopped at step {result.step}/{trainer.loop.total_steps}; continue with --resume ({summary})")
         return result
-    weights = None
     last = result.checkpoint or ckpt.latest_checkpoint(out / "checkpoints")  # None: resumed a finished run
-    if opts.select:
-        weights, best = ckpt.read_best(out / ckpt.BEST)
-        summary = f"chosen: step {best['step']} ({best['metric']} {best['value']:.4g}); at the end: {summary}"
-    elif trainer.loop.ema_decay > 0 and last is not None:
-        _, tensors, _ = ckpt.read_checkpoint(last)
-        weights = {k[len("ema/"):]: v for k, v in tensors.items() if k.startswith("ema/")}
+    weights, which = ckpt.final_weights(out, last, ema=trainer.loop.ema_decay > 0, select=opts.select)
+    summary = f"{which}; at the end: {summary}"
     target = Path(opts.pipeline_out) if opts.pipeline_out else out / "pipeline"
     trainer.pipeline(weights).save_pretrained(target)
     print(f"train: {result.step} steps done; pipeline in {target} ({summary})")

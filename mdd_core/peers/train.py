@@ -177,7 +177,7 @@ def prepare(opts: PeerTrainOptions, out: str | Path, info: ddp.DistInfo | None =
                       schedule="step", warmup_steps=opts.warmup, milestones=tuple(opts.milestones), gamma=opts.gamma,
                       grad_clip=opts.grad_clip, ema_decay=opts.ema_decay, log_every=opts.log_every,
                       val_every=opts.val_every if val_batches else 0, ckpt_every=opts.ckpt_every, seed=opts.seed,
-                      progress=progress, batch_size=opts.batch_size, **loop_options(opts))
+                      progress=progress, batch_size=opts.batch_size, keep_best=opts.select, **loop_options(opts))
     return PeerTrainer(opts, module, data, sources, text, encoder, vq, loop, info, val_batches)
 
 
@@ -197,11 +197,9 @@ def train_peer(opts: PeerTrainOptions, out: str | Path, *, resume: bool = False,
             print(f"train-peer: stopped at step {result.step}/{trainer.loop.total_steps}; continue with --resume "
                   f"({summary})")
             return result
-        weights = None
         last = result.checkpoint or ckpt.latest_checkpoint(out / "checkpoints")
-        if trainer.loop.ema_decay > 0 and last is not None:
-            _, tensors, _ = ckpt.read_checkpoint(last)
-            weights = {k[len("ema/"):]: v for k, v in tensors.items() if k.startswith("ema/")}
+        weights, which = ckpt.final_weights(out, last, ema=trainer.loop.ema_decay > 0, select=opts.select)
+        summary = f"{which}; at the end: {summary}"
         target = Path(opts.pipeline_out) if opts.pipeline_out else out / "pipeline"
         trainer.pipeline(weights).save_pretrained(target)
         print(f"train-peer: {result.step} steps of the {opts.kind} peer done; pipeline in {target} ({summary})")

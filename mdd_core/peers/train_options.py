@@ -37,6 +37,7 @@ class PeerTrainOptions(ConfigBase, LoopOptions):
     token_aug: bool = False
     val_every: int = 1000
     val_items: int = 256
+    select: str = ""  # "val_loss": the pipeline of the validated step with the lowest validation loss
     ckpt_every: int = 1000
     log_every: int = 50
     text_batch: int = 64
@@ -91,6 +92,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spans", choices=SPAN_RULES, default=d.spans, help="sub-span captions (as mdd train)")
     p.add_argument("--token-aug", action="store_true", help="drop one token at head or tail with prob 1/3")
     p.add_argument("--val-every", type=int, default=d.val_every)
+    p.add_argument("--select", choices=("", "val_loss"), default=d.select,
+                   help="val_loss: write the pipeline of the validated step with the lowest validation loss")
     p.add_argument("--val-items", type=int, default=d.val_items, help="val items per validation (in order)")
     p.add_argument("--ckpt-every", type=int, default=d.ckpt_every)
     p.add_argument("--log-every", type=int, default=d.log_every)

@@ -215,6 +215,19 @@ def read_best(folder: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict[
     return load_tensors(folder / "model.safetensors"), read_json(folder / "best.json")
 
 
+def final_weights(out: str | os.PathLike, last: Path | None, *, ema: bool, select: str = ""
+                  ) -> tuple[dict[str, torch.Tensor] | None, str]:
+    """The weights a finished run ships, and a note saying which: the best validated ones (``select``, from
+    ``OUT/best``), else the EMA weights of the last checkpoint (``ema``), else None (the model as it ends)."""
+    if select:
+        weights, best = read_best(Path(out) / BEST)
+        return weights, f"chosen: step {best['step']} ({best['metric']} {best['value']:.4g})"
+    if ema and last is not None:
+        _, tensors, _ = read_checkpoint(last)
+        return {k[len("ema/"):]: v for k, v in tensors.items() if k.startswith("ema/")}, "EMA weights"
+    return None, "last step"
+
+
 def check_checkpoint(folder: str | os.PathLike) -> dict:
     """state.json of a checkpoint folder after checking its format and every file's checksum."""
     folder = Path(folder)
