@@ -40,6 +40,7 @@ everything down (PERF.md); the ratios are what compare across runs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import importlib.util
 import os
@@ -347,6 +348,51 @@ def peer_latency(spec: str, device: torch.device, repeats: int, sample_counts=(1
                       f"{peak_memory_mb(device)}")
 
 
+def momask_shaped(device: torch.device):
+    """MoMask's generation compute at its published size (PERF.md), random weights: a masked transformer of
+    8 layers x 384 (6 heads, ff 1152 ~ its 1024) decoding 49 tokens in 10 guided iterations, its residual
+    transformer (the same shape) once per residual layer (5, guided), and a VQ decoder of width 512."""
+    from mdd_core.peers.masked import MaskedConfig, MaskedTransformer
+
+    torch.manual_seed(0)
+    cfg = MaskedConfig(num_layers=8, width=384, num_heads=6, mlp_ratio=3, condition_dim=192)
+    base, residual = MaskedTransformer(cfg).to(device).eval(), MaskedTransformer(cfg).to(device).eval()
+    text = HSATextEncoder(HSAConfig.default()).to(device).eval()
+    decoder = VQVAE(dataclasses.replace(VQVAEConfig.default(), width=512)).to(device).eval()
+
+    def generate(prompt: str, samples: int) -> torch.Tensor:
+        enc = text([prompt] * samples)
+        null = text.null(samples, enc.states.shape[1])
+        gen = torch.Generator(device="cpu").manual_seed(0)
+        ids = base.generate(enc.states, enc.mask, [49] * samples, generator=gen, iterations=10,
+                            null=(null.states, null.mask), scale=3.0)
+        cache = residual.precompute_text(torch.cat([enc.states, null.states]), torch.cat([enc.mask, null.mask]))
+        for _ in range(5):  # one guided forward per residual layer
+            residual(torch.cat([ids, ids]), cache).argmax(-1)
+        return decoder.decode(ids)
+
+    return generate
+
+
+def momask_comparison(device: torch.device, repeats: int, sample_counts=(1, 4)) -> None:
+    """Seconds per motion of the MoMask-shaped compute and of the default MDD model at 100/50/20/10 steps,
+    in one process, and MDD's speed-up over it (PERF.md's target: >= 5x at the shipped step count)."""
+    mdd = default_pipeline(device)
+    momask = momask_shaped(device)
+    prompt = "a person walks forward and waves with the right hand"
+    print(f"\nMoMask-shaped compute (random weights) beside the default MDD model, 196 frames, median of {repeats}")
+    print(f"{'pipeline':44s} {'samples':>7s} {'s / motion':>10s} {'MoMask / it':>11s}")
+    with torch.inference_mode():
+        for samples in sample_counts:
+            base = timed(lambda samples=samples: momask(prompt, samples), repeats, device) / samples
+            print(f"{'MoMask-shaped (10 iterations + 5 residual)':44s} {samples:7d} {base:10.3f} {1.0:11.2f}")
+            for steps in (100, 50, 20, 10):
+                seconds = timed(lambda samples=samples, steps=steps: mdd(prompt, 196, samples=samples, steps=steps,
+                                                                          seed=0), repeats, device) / samples
+                print(f"{f'MDD default, {steps} steps, guided':44s} {samples:7d} {seconds:10.3f} "
+                      f"{base / seconds:11.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=2)
@@ -362,9 +408,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=3, help="seeds whose tokens --ab compares")
     p.add_argument("--peers", metavar="random|AR_DIR,MASKED_DIR",
                    help="only time the peers (issue 18) beside MDD's 100 steps: random default-size ones or folders")
+    p.add_argument("--momask", action="store_true",
+                   help="only time MoMask's compute at its published size beside the default model's step counts")
     args = p.parse_args(argv)
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
+    if args.momask:
+        momask_comparison(device, args.repeats)
+        return 0
     if args.peers:
         peer_latency(args.peers, device, args.repeats)
         return 0
