@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
@@ -18,12 +19,11 @@ import numpy as np
 
 from . import posemath as pm
 
-__all__ = ["template_rest_joints", "build_rig", "remove_rig", "proxy_meshes", "rest_pose_of", "is_smpl_rig",
-           "RIG_TAG", "PROXY_TAG"]  # fmt: skip
+__all__ = ["template_rest_joints", "build_rig", "remove_rig", "proxy_meshes", "proxy_pieces", "figure_scale",
+           "rest_pose_of", "is_smpl_rig", "RIG_TAG", "PROXY_TAG"]  # fmt: skip
 
 RIG_TAG = "mdd_smpl22"  # ID property on rigs this add-on builds
 PROXY_TAG = "mdd_proxy"  # ID property on the proxy body mesh of such a rig
-_PROXY_SIDES = 8  # vertices around each bone's cylinder
 
 
 def template_file() -> Path:
@@ -138,53 +138,268 @@ def remove_rig(obj: bpy.types.Object) -> None:
         bpy.data.armatures.remove(arm)
 
 
-def _proxy_radius(length: float) -> float:
-    """Cylinder radius for a bone: a fifth of its length, kept within 3..9 cm."""
-    return float(np.clip(0.2 * length, 0.03, 0.09))
+# -- the proxy body ------------------------------------------------------------------------------------
+#
+# A mannequin made of closed, smooth-shaded pieces sized from the rig's rest: lengths follow the bones,
+# girths follow the figure's scale ``s`` (its ankle-to-head chain over the template's, 1.475 m, so the
+# template gets an adult of about 1.75 m). Each limb piece is a tapered capsule rigidly weighted to its bone
+# (the rounded ends overlap at the joints like a mannequin's); the torso is one piece from the crotch to the
+# base of the neck, its rings weighted to pelvis/spine1/spine2/spine3 with a linear blend across each
+# spine joint; the head is an ellipsoid above the head joint; the feet are flat blocks whose soles lie
+# level when the ankle bone points down to the ball of the foot as it does standing (HumanML3D's ankles
+# stand ~6 cm above the toes' joint).
+
+_TEMPLATE_CHAIN = 1.475  # ankle-knee-hip-pelvis-spine-neck-head chain of the template rest (metres)
+_SIDES = 16  # vertices around a limb piece
+_TORSO_SIDES = 24
+_CAP_RINGS = 4  # latitude rings in each rounded end
 
 
-def _proxy_geometry(heads: np.ndarray, tails: np.ndarray) -> tuple[np.ndarray, list[tuple[int, ...]]]:
-    """A closed cylinder per bone (armature space): (22 * 2 * sides, 3) vertices, bone j's are block j."""
-    n = _PROXY_SIDES
-    a = 2 * np.pi * np.arange(n) / n
-    verts, faces = [], []
-    for j, (h, t) in enumerate(zip(heads, tails, strict=True)):
-        d = t - h
-        length = float(np.linalg.norm(d))
-        axis = d / length
-        u = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
-        u /= np.linalg.norm(u)
-        v = np.cross(axis, u)
-        ring = _proxy_radius(length) * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
-        verts += [h + ring, t + ring]
-        base = 2 * n * j
-        faces += [(base + k, base + (k + 1) % n, base + n + (k + 1) % n, base + n + k) for k in range(n)]
-        faces += [tuple(base + k for k in reversed(range(n))), tuple(base + n + k for k in range(n))]
-    return np.concatenate(verts), faces
+@dataclass(frozen=True)
+class _Piece:
+    """One closed shell of the proxy body: vertices (armature space), faces, and per-vertex bone weights."""
+
+    name: str
+    bones: tuple[str, ...]
+    verts: np.ndarray  # (n, 3)
+    faces: list[tuple[int, ...]]
+    weights: np.ndarray  # (n, len(bones)), rows sum to 1
+
+
+def _lathe(centers: np.ndarray, ru: np.ndarray, rv: np.ndarray, u: np.ndarray, v: np.ndarray,
+           poles: tuple[np.ndarray, np.ndarray], sides: int) -> tuple[np.ndarray, list[tuple[int, ...]]]:  # fmt: skip
+    """A closed shell: elliptical rings (``centers`` + ru cos a u + rv sin a v) between two poles.
+
+    ``u x v`` must point from the first pole to the last, so the faces wind outward.
+    """
+    a = 2 * np.pi * np.arange(sides) / sides
+    rings = centers[:, None] + ru[:, None, None] * np.cos(a)[None, :, None] * u + \
+        rv[:, None, None] * np.sin(a)[None, :, None] * v
+    verts = np.concatenate([poles[0][None], rings.reshape(-1, 3), poles[1][None]])
+    n = len(centers)
+
+    def at(i: int, k: int) -> int:
+        return 1 + i * sides + k % sides
+
+    top = len(verts) - 1
+    faces: list[tuple[int, ...]] = [(at(0, k + 1), at(0, k), 0) for k in range(sides)]
+    for i in range(n - 1):
+        faces += [(at(i, k), at(i, k + 1), at(i + 1, k + 1), at(i + 1, k)) for k in range(sides)]
+    faces += [(at(n - 1, k), at(n - 1, k + 1), top) for k in range(sides)]
+    return verts, faces
+
+
+def _capsule(origin: np.ndarray, axis: np.ndarray, u: np.ndarray, v: np.ndarray, start: float, end: float,
+             profile: list[tuple[float, float, float]], cap: tuple[float, float], *,
+             lift: tuple[float, float] = (0.0, 0.0), sides: int = _SIDES) -> tuple[np.ndarray, list]:  # fmt: skip
+    """A tapered capsule along ``axis`` from ``start`` to ``end`` (metres from ``origin``), rounded ends.
+
+    ``profile``: (t, ru, rv) half-widths along u and v at fractions t of the way (t from 0 to 1, rising);
+    ``cap``: the rounded ends' lengths; ``lift``: the centre line's offset along u at start and end.
+    """
+    prof = np.asarray(profile, dtype=np.float64)
+    hs, rus, rvs = [], [], []
+    phi = np.pi / 2 * np.arange(1, _CAP_RINGS) / _CAP_RINGS
+    for p in phi:  # the start's rounded end, from its pole outward
+        hs.append(start - cap[0] * np.cos(p))
+        rus.append(prof[0, 1] * np.sin(p))
+        rvs.append(prof[0, 2] * np.sin(p))
+    ts = np.union1d(prof[:, 0], np.linspace(0.0, 1.0, 6)) if end > start else prof[:1, 0]
+    for t in ts:  # the keypoints and a few rings between them
+        hs.append(start + t * (end - start))
+        rus.append(np.interp(t, prof[:, 0], prof[:, 1]))
+        rvs.append(np.interp(t, prof[:, 0], prof[:, 2]))
+    for p in phi[::-1]:
+        hs.append(end + cap[1] * np.cos(p))
+        rus.append(prof[-1, 1] * np.sin(p))
+        rvs.append(prof[-1, 2] * np.sin(p))
+    h = np.asarray(hs)
+    lifts = np.interp(h, [start, end], lift)
+    centers = origin + h[:, None] * axis + lifts[:, None] * u
+    poles = (origin + (start - cap[0]) * axis + lift[0] * u, origin + (end + cap[1]) * axis + lift[1] * u)
+    return _lathe(centers, np.asarray(rus), np.asarray(rvs), u, v, poles, sides)
+
+
+def _unit3(x: np.ndarray) -> np.ndarray:
+    return x / np.linalg.norm(x)
+
+
+def figure_scale(heads: np.ndarray) -> float:
+    """The figure's girth scale: its ankle-to-head chain (mean of the legs) over the template's (1.475 m)."""
+    j = {n: heads[i] for i, n in enumerate(pm.JOINT_NAMES)}
+
+    def chain(*names: str) -> float:
+        return float(sum(np.linalg.norm(j[b] - j[a]) for a, b in zip(names, names[1:], strict=False)))
+
+    legs = 0.5 * (chain("L_ankle", "L_knee", "L_hip") + chain("R_ankle", "R_knee", "R_hip"))
+    return (legs + chain("pelvis", "spine1", "spine2", "spine3", "neck", "head")) / _TEMPLATE_CHAIN
+
+
+def _proxy_pieces(mats: np.ndarray, tails: np.ndarray) -> list[_Piece]:
+    """The proxy body's pieces for a rest given as the bones' ``matrix_local`` (22, 4, 4) and tails (22, 3)."""
+    heads = mats[:, :3, 3]
+    idx = {n: i for i, n in enumerate(pm.JOINT_NAMES)}
+    J = {n: heads[i] for n, i in idx.items()}  # noqa: N806
+    s = figure_scale(heads)
+    left = J["L_hip"] - J["R_hip"]
+    up = _unit3(J["neck"] - J["pelvis"])
+    left = _unit3(left - left.dot(up) * up)
+    back = np.cross(up, left)  # (left, back, up) right-handed; Blender's -Y forward gives back = +Y
+    pieces: list[_Piece] = []
+
+    def add(name: str, bone: str, shell: tuple[np.ndarray, list]) -> None:
+        verts, faces = shell
+        pieces.append(_Piece(name, (bone,), verts, faces, np.ones((len(verts), 1))))
+
+    def frame(bone: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u, v, axis) of a bone: its local Z, X, Y (Z x X = Y)."""
+        m = mats[idx[bone], :3, :3]
+        return m[:, 2], m[:, 0], m[:, 1]
+
+    # torso: rings perpendicular to pelvis->neck, centred on the spine, at heights along ``up``
+    z = {n: float((J[n] - J["pelvis"]).dot(up)) for n in ("pelvis", "spine1", "spine2", "spine3", "neck")}
+    z_hip = float(0.5 * (J["L_hip"] + J["R_hip"] - 2 * J["pelvis"]).dot(up))
+    z_sh = float(0.5 * (J["L_shoulder"] + J["R_shoulder"] - 2 * J["pelvis"]).dot(up))
+    hip_half = 0.5 * float(np.linalg.norm(J["L_hip"] - J["R_hip"]))
+    sh_half = 0.5 * float(np.linalg.norm(J["L_shoulder"] - J["R_shoulder"]))
+    hw = max(hip_half + 0.075 * s, 0.165 * s)  # half-widths: hips, waist, chest
+    ww = 0.85 * hw
+    cw = float(np.clip(sh_half - 0.05 * s, 0.14 * s, 0.19 * s))
+    z_crotch = z_hip - 0.07 * s
+    z_waist = z["spine1"] + 0.4 * (z["spine2"] - z["spine1"])
+    z_top = max(z_sh + 0.07 * s, z["neck"] - 0.06 * s)
+    rows = [  # (height, half-width, half-depth)
+        (z_crotch, 0.45 * hw, 0.07 * s), (z_crotch + 0.03 * s, 0.85 * hw, 0.095 * s), (z_hip, hw, 0.11 * s),
+        (z_hip + 0.07 * s, 0.97 * hw, 0.105 * s), (z_waist, ww, 0.095 * s), (z_sh - 0.08 * s, cw, 0.12 * s),
+        (z_sh, cw, 0.11 * s), (z_sh + 0.05 * s, 0.8 * cw, 0.085 * s), (z_top - 0.02 * s, 0.45 * cw, 0.065 * s),
+        (z_top, 0.3 * cw, 0.05 * s),
+    ]  # fmt: skip
+    hgt = np.maximum.accumulate(np.array([r[0] for r in rows]) + 1e-4 * np.arange(len(rows)))
+    spine = ("pelvis", "spine1", "spine2", "spine3", "neck")
+    zs = np.array([z[n] for n in spine])
+    off = np.array([J[n] - J["pelvis"] - z[n] * up for n in spine])  # the spine's sideways/forward offsets
+
+    def centre(h: np.ndarray) -> np.ndarray:
+        o = np.stack([np.interp(h, zs, off[:, k]) for k in range(3)], axis=-1)
+        return J["pelvis"] + h[:, None] * up + o
+
+    ctr = centre(hgt)
+    poles = tuple(centre(np.array([h]))[0] for h in (hgt[0] - 0.02 * s, hgt[-1] + 0.01 * s))
+    verts, faces = _lathe(ctr, np.array([r[1] for r in rows]), np.array([r[2] for r in rows]), left, back,
+                          poles, _TORSO_SIDES)  # fmt: skip
+    vz = (verts - J["pelvis"]) @ up
+    cuts = zs[1:4]  # spine1, spine2, spine3: where one bone's rings hand over to the next
+    gaps = np.diff(np.r_[zs[0], cuts, zs[4]])
+    band = np.array([min(0.04 * s, 0.45 * gaps[k], 0.45 * gaps[k + 1]) for k in range(3)])
+    t = np.clip((vz[:, None] - cuts + band) / (2 * band), 0.0, 1.0)  # (n, 3): share of the upper bone
+    t = np.c_[np.ones(len(vz)), t, np.zeros(len(vz))]
+    pieces.append(_Piece("torso", spine[:4], verts, faces, t[:, :4] - t[:, 1:]))
+
+    # neck and head
+    u, v, ax = frame("neck")
+    base = centre(np.array([z_top - 0.04 * s]))[0]
+    start = float((base - J["neck"]).dot(ax))
+    neck_len = float(np.linalg.norm(J["head"] - J["neck"]))
+    add("neck", "neck", _capsule(J["neck"], ax, u, v, start, neck_len, [(0, 0.058 * s, 0.058 * s),
+                                 (1, 0.05 * s, 0.05 * s)], (0.02 * s, 0.04 * s)))  # fmt: skip
+    u, v, ax = frame("head")  # u: forward for a vertical bone (the roll hint)
+    fwd = u if u.dot(back) < 0 else -u
+    c = J["head"] + 0.085 * s * ax + 0.015 * s * fwd
+    add("head", "head", _capsule(c, ax, u, v, 0.0, 0.0, [(0, 0.098 * s, 0.078 * s)], (0.115 * s, 0.115 * s),
+                                 sides=20))  # fmt: skip
+
+    for side in ("L", "R"):
+        def seg(bone: str) -> tuple[np.ndarray, np.ndarray, float]:
+            i = idx[bone]
+            return heads[i], tails[i], float(np.linalg.norm(tails[i] - heads[i]))
+
+        h, _, length = seg(f"{side}_collar")
+        u, v, ax = frame(f"{side}_collar")
+        add(f"{side}_shoulder_cap", f"{side}_collar",
+            _capsule(h, ax, u, v, 0.0, length, [(0, 0.05 * s, 0.05 * s), (1, 0.058 * s, 0.058 * s)],
+                     (0.04 * s, 0.05 * s)))  # fmt: skip
+        limbs = (  # (piece, bone, profile (t, ru, rv) in units of s, cap lengths in units of s)
+            ("upper_arm", "shoulder", [(0, .056, .056), (.35, .05, .052), (1, .041, .041)], (.05, .041)),
+            ("forearm", "elbow", [(0, .04, .041), (.25, .037, .041), (1, .026, .032)], (.04, .029)),
+            ("thigh", "hip", [(0, .088, .088), (.3, .08, .08), (1, .056, .056)], (.06, .056)),
+            ("shin", "knee", [(0, .055, .055), (.3, .058, .055), (1, .036, .036)], (.055, .036)),
+        )
+        for piece, joint, prof, cap in limbs:
+            bone = f"{side}_{joint}"
+            h, _, length = seg(bone)
+            u, v, ax = frame(bone)
+            add(f"{side}_{piece}", bone, _capsule(h, ax, u, v, 0.0, length, [(t, a * s, b * s) for t, a, b in prof],
+                                                  (cap[0] * s, cap[1] * s)))  # fmt: skip
+        # hand: a flat paddle along the wrist bone, thin along its local Z (up in the T-pose: palm down)
+        h, _, _ = seg(f"{side}_wrist")
+        u, v, ax = frame(f"{side}_wrist")
+        add(f"{side}_hand", f"{side}_wrist", _capsule(h, ax, u, v, 0.01 * s, 0.15 * s,
+                                                      [(0, .02 * s, .042 * s), (.6, .018 * s, .048 * s),
+                                                       (1, .014 * s, .04 * s)], (.03 * s, .035 * s)))  # fmt: skip
+        # feet: the ankle bone reaches the ball of the foot; standing, it points down by ``tilt``
+        ank, ball, length = seg(f"{side}_ankle")
+        d = _unit3(ball - ank)
+        n0 = _unit3(up - up.dot(d) * d)
+        tilt = float(np.arcsin(np.clip(0.06 * s / length, 0.0, 0.6)))
+        f = np.cos(tilt) * d + np.sin(tilt) * n0  # the foot's forward and up when standing
+        n = -np.sin(tilt) * d + np.cos(tilt) * n0
+        lat = np.cross(f, n)  # (n, lat, f): n x lat = f
+        reach = length * np.cos(tilt)  # the ball's distance along f
+        sole = -length * np.sin(tilt) - 0.015 * s  # the sole's height (along n) under the ankle
+        add(f"{side}_foot", f"{side}_ankle",
+            _capsule(ank, f, n, lat, -0.03 * s, reach, [(0, .034 * s, .036 * s), (.5, .03 * s, .046 * s),
+                                                          (1, .026 * s, .048 * s)], (.03 * s, .02 * s),
+                     lift=(sole + 0.034 * s, sole + 0.026 * s)))  # fmt: skip
+        add(f"{side}_toes", f"{side}_foot",
+            _capsule(ball, f, n, lat, 0.0, 0.04 * s, [(0, .022 * s, .046 * s), (1, .018 * s, .04 * s)],
+                     (.015 * s, .025 * s), lift=(sole + length * np.sin(tilt) + 0.022 * s,
+                                                 sole + length * np.sin(tilt) + 0.018 * s)))  # fmt: skip
+    return pieces
+
+
+def _rest_of(obj: bpy.types.Object) -> tuple[np.ndarray, np.ndarray]:
+    bones = [obj.data.bones[n] for n in pm.JOINT_NAMES]
+    return np.array([np.array(b.matrix_local) for b in bones]), np.array([b.tail_local for b in bones])
+
+
+def proxy_pieces(obj: bpy.types.Object) -> list[_Piece]:
+    """The pieces :func:`build_rig`'s proxy body is made of for ``obj``'s rest, in the mesh's vertex order."""
+    return _proxy_pieces(*_rest_of(obj))
 
 
 def _add_proxy_mesh(obj: bpy.types.Object, collection: bpy.types.Collection) -> bpy.types.Object:
-    """A body mesh skinned to ``obj``: one cylinder per bone, fully weighted to a vertex group named after it."""
-    bones = [obj.data.bones[n] for n in pm.JOINT_NAMES]
-    heads = np.array([b.head_local for b in bones])
-    tails = np.array([b.tail_local for b in bones])
-    verts, faces = _proxy_geometry(heads, tails)
+    """A body mesh skinned to ``obj``: closed smooth pieces, each weighted to vertex groups named after bones."""
+    pieces = proxy_pieces(obj)
+    verts, faces, offset = [], [], 0
+    for p in pieces:
+        verts.append(p.verts)
+        faces += [tuple(offset + i for i in f) for f in p.faces]
+        offset += len(p.verts)
     mesh = bpy.data.meshes.new(f"{obj.name}_body")
     body = bpy.data.objects.new(f"{obj.name}_body", mesh)  # made before anything can fail: remove_rig finds it
     body[PROXY_TAG] = 1
     body.parent = obj  # the armature is at its rest placement, so the mesh's local space is armature space
     collection.objects.link(body)
-    mesh.from_pydata(verts.tolist(), [], faces)
+    mesh.from_pydata(np.concatenate(verts).tolist(), [], faces)
     mesh.update()
-    _weight_proxy(body, 2 * _PROXY_SIDES)
+    mesh.shade_smooth()
+    _weight_proxy(body, pieces)
     mod = body.modifiers.new("Armature", "ARMATURE")
     mod.object = obj
     return body
 
 
-def _weight_proxy(body: bpy.types.Object, per_bone: int) -> None:
-    for j, bone_name in enumerate(pm.JOINT_NAMES):
-        body.vertex_groups.new(name=bone_name).add(list(range(j * per_bone, (j + 1) * per_bone)), 1.0, "REPLACE")
+def _weight_proxy(body: bpy.types.Object, pieces: list[_Piece]) -> None:
+    """One vertex group per bone (SMPL order); each piece's vertices in its bones' groups at its weights."""
+    groups = {n: body.vertex_groups.new(name=n) for n in pm.JOINT_NAMES}
+    offset = 0
+    for p in pieces:
+        for k, bone in enumerate(p.bones):
+            w = p.weights[:, k]
+            for value in np.unique(w[w > 0]):
+                ids = (offset + np.flatnonzero(w == value)).tolist()
+                groups[bone].add(ids, float(value), "REPLACE")
+        offset += len(p.verts)
 
 
 def is_smpl_rig(obj: bpy.types.Object | None) -> bool:
