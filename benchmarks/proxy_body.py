@@ -131,6 +131,8 @@ def render(out: Path) -> Path:
     sh.light, sh.color_type, sh.show_shadows, sh.show_cavity = "STUDIO", "OBJECT", True, True
     sh.background_type, sh.background_color = "VIEWPORT", (0.95, 0.95, 0.95)
     sc.display.light_direction = (0.4, 0.3, 0.85)
+    sc.world = bpy.data.worlds.new("bg")
+    sc.world.color = (0.93, 0.93, 0.93)
     rigs = [("rest (T-pose)", rig.build_rig(sc, name="rest", proxy_mesh=True), 1)]
     for motion, where in POSES:
         joints = fixture_motion(motion)
@@ -148,7 +150,6 @@ def render(out: Path) -> Path:
     floor = bpy.data.objects.new("floor", me)
     floor.color = (0.75, 0.77, 0.8, 1.0)
     sc.collection.objects.link(floor)
-    view = np.array([-math.sin(math.radians(35)), -math.cos(math.radians(35)), 0.22])  # three-quarter front
     panels = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, (label, obj, frame) in enumerate(rigs):
@@ -161,6 +162,13 @@ def render(out: Path) -> Path:
             me.clear_geometry()
             me.from_pydata([(-50, -50, lo[2]), (50, -50, lo[2]), (50, 50, lo[2]), (-50, 50, lo[2])], [], [(0, 1, 2, 3)])
             centre = 0.5 * (lo + hi)
+            ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            mw = np.array(ev.matrix_world)[:3, :3]
+            left = mw @ np.array(ev.pose.bones["L_hip"].head - ev.pose.bones["R_hip"].head)
+            fwd = np.cross(left, [0.0, 0.0, 1.0])
+            fwd /= np.linalg.norm(fwd)
+            side = np.cross([0.0, 0.0, 1.0], fwd)  # the figure's right
+            view = fwd * math.cos(math.radians(35)) + side * math.sin(math.radians(35)) + [0, 0, 0.22]
             _look_at(cam, np.array([centre[0], centre[1], lo[2] + 0.48 * (hi[2] - lo[2]) + 0.05]), view, 10.0)
             sc.render.filepath = str(Path(tmp) / f"{i}.png")
             bpy.ops.render.render(write_still=True)

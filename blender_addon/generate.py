@@ -232,10 +232,12 @@ def generate_into_scene(
     report: Callable[..., object] | None = None,
     in_place: bool = False,
     replace: bool = False,
+    proxy_mesh: bool = False,
 ) -> KeyedMotion:
     """Generate ``request.samples`` motions and key them onto ``target`` (or a new SMPL-22 rig).
 
-    A new rig is fitted to the generated motions (``posemath.fit_rest_joints``). ``keyer`` keys them
+    A new rig is fitted to the generated motions (``posemath.fit_rest_joints``), with a proxy body when
+    ``proxy_mesh`` (``rig.build_rig``). ``keyer`` keys them
     (default ``retarget.motion_keyer()``: ``keying.key_motion`` for SMPL-22 rigs, ``retarget.retarget_motion`` for
     other armatures); when ``generate_fn`` gives the model's contacts (a ``Generated``) they go to it as
     ``contacts=``, for its foot lock; a request of several
@@ -267,7 +269,7 @@ def generate_into_scene(
     markers: list = []
     try:
         if target is None:
-            created = target = build_rig(scene, pm.fit_rest_joints(joints), name="SMPL22")
+            created = target = build_rig(scene, pm.fit_rest_joints(joints), name="SMPL22", proxy_mesh=proxy_mesh)
         meta = {"seed": request.seed, "scale": request.scale, "steps": request.steps}
         if isinstance(request, EditRequest):
             meta.update(request.describe())
@@ -284,7 +286,7 @@ def generate_into_scene(
         for marker in reversed(markers):
             scene.timeline_markers.remove(marker)
         if created is not None:
-            remove_rig(created)  # also removes a proxy mesh, should one be added
+            remove_rig(created)  # its proxy body too
         raise
     if replace and created is None:
         removed = replace_samples(keyed)

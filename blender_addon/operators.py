@@ -93,7 +93,8 @@ def key_generated(context: bpy.types.Context, request: Request, joints: np.ndarr
         if obj is None:
             raise ValueError(f"Edit: the armature {target!r} is gone; nothing was keyed")
     keyed = generate_into_scene(context.scene, request, lambda *_: joints, target=obj, keyer=_keyer(context),
-                                report=report, in_place=s.in_place, replace=replace)  # fmt: skip
+                                report=report, in_place=s.in_place, replace=replace,
+                                proxy_mesh=s.proxy_mesh)  # fmt: skip
     s.target = keyed.obj
     message = f"{len(keyed.actions)} sample(s) keyed on {keyed.obj.name}: {', '.join(a.name for a in keyed.actions)}"
     if isinstance(request, EditRequest):
@@ -300,7 +301,7 @@ class MDD_OT_import_joints(bpy.types.Operator, ImportHelper):
             joints = posemath.check_joints(np.load(path, allow_pickle=False), name=str(path))
             target = s.target
             if target is None:
-                created = target = build_rig(context.scene, posemath.fit_rest_joints(joints))
+                created = target = build_rig(context.scene, posemath.fit_rest_joints(joints), proxy_mesh=s.proxy_mesh)
             _keyer(context)(target, joints, name=path.stem, scene=context.scene, in_place=s.in_place,
                             report=self.report)  # fmt: skip
         except _EXPECTED as err:

@@ -112,8 +112,9 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
         description="SMPL-22 rig: location keys on bones whose length varies in the clip, so every joint is exact; "
                     "off: rotations on the rig's fixed skeleton (root location only), as other tools read them",
     )  # fmt: skip
-    proxy_mesh: BoolProperty(name="Proxy mesh", description="Give a created SMPL-22 rig a skinned body mesh",
-                             default=False)  # fmt: skip
+    proxy_mesh: BoolProperty(name="Proxy mesh", default=False,
+                             description="Give an SMPL-22 rig this add-on creates (Create Rig, Generate, "
+                                         "Import Joints) a skinned mannequin body")  # fmt: skip
     preset: EnumProperty(
         name="Bone names", description="Which names to look for when filling the bone map",
         items=(("AUTO", "Auto", "The preset matching most bones"), ("MIXAMO", "Mixamo", "mixamorig:Hips, ..."),

@@ -153,6 +153,7 @@ _TEMPLATE_CHAIN = 1.475  # ankle-knee-hip-pelvis-spine-neck-head chain of the te
 _SIDES = 16  # vertices around a limb piece
 _TORSO_SIDES = 24
 _CAP_RINGS = 4  # latitude rings in each rounded end
+_HEAD_LEAN = np.radians(20.0)
 
 
 @dataclass(frozen=True)
@@ -267,12 +268,12 @@ def _proxy_pieces(mats: np.ndarray, tails: np.ndarray) -> list[_Piece]:
     cw = float(np.clip(sh_half - 0.05 * s, 0.14 * s, 0.19 * s))
     z_crotch = z_hip - 0.07 * s
     z_waist = z["spine1"] + 0.4 * (z["spine2"] - z["spine1"])
-    z_top = max(z_sh + 0.07 * s, z["neck"] - 0.06 * s)
+    z_top = max(z_sh + 0.07 * s, z["neck"] - 0.01 * s)  # up to the neck joint: the neck turns inside it
     rows = [  # (height, half-width, half-depth)
         (z_crotch, 0.45 * hw, 0.07 * s), (z_crotch + 0.03 * s, 0.85 * hw, 0.095 * s), (z_hip, hw, 0.11 * s),
         (z_hip + 0.07 * s, 0.97 * hw, 0.105 * s), (z_waist, ww, 0.095 * s), (z_sh - 0.08 * s, cw, 0.12 * s),
-        (z_sh, cw, 0.11 * s), (z_sh + 0.05 * s, 0.8 * cw, 0.085 * s), (z_top - 0.02 * s, 0.45 * cw, 0.065 * s),
-        (z_top, 0.3 * cw, 0.05 * s),
+        (z_sh, cw, 0.11 * s), (z_sh + 0.03 * s, 0.93 * cw, 0.1 * s), (z_sh + 0.06 * s, 0.72 * cw, 0.08 * s),
+        (z_top - 0.02 * s, 0.45 * cw, 0.065 * s), (z_top, 0.3 * cw, 0.05 * s),
     ]  # fmt: skip
     hgt = np.maximum.accumulate(np.array([r[0] for r in rows]) + 1e-4 * np.arange(len(rows)))
     spine = ("pelvis", "spine1", "spine2", "spine3", "neck")
@@ -297,16 +298,18 @@ def _proxy_pieces(mats: np.ndarray, tails: np.ndarray) -> list[_Piece]:
 
     # neck and head
     u, v, ax = frame("neck")
-    base = centre(np.array([z_top - 0.04 * s]))[0]
-    start = float((base - J["neck"]).dot(ax))
     neck_len = float(np.linalg.norm(J["head"] - J["neck"]))
-    add("neck", "neck", _capsule(J["neck"], ax, u, v, start, neck_len, [(0, 0.058 * s, 0.058 * s),
-                                 (1, 0.05 * s, 0.05 * s)], (0.02 * s, 0.04 * s)))  # fmt: skip
-    u, v, ax = frame("head")  # u: forward for a vertical bone (the roll hint)
+    add("neck", "neck", _capsule(J["neck"], ax, u, v, -0.01 * s, neck_len, [(0, 0.056 * s, 0.06 * s),
+                                 (1, 0.05 * s, 0.05 * s)], (0.04 * s, 0.04 * s)))  # fmt: skip
+    # the head: an ellipsoid above the head joint, leant back by _HEAD_LEAN, as HumanML3D's heads stand
+    # (their head joint is ~30 degrees ahead of the neck's: upright there is the rest's leaning forward)
+    u, v, ax = frame("head")  # u: forward or backward for a vertical bone (the roll hint)
     fwd = u if u.dot(back) < 0 else -u
-    c = J["head"] + 0.085 * s * ax + 0.015 * s * fwd
-    add("head", "head", _capsule(c, ax, u, v, 0.0, 0.0, [(0, 0.098 * s, 0.078 * s)], (0.115 * s, 0.115 * s),
-                                 sides=20))  # fmt: skip
+    lean_ax = np.cos(_HEAD_LEAN) * ax - np.sin(_HEAD_LEAN) * fwd
+    lean_fwd = np.cos(_HEAD_LEAN) * fwd + np.sin(_HEAD_LEAN) * ax
+    c = J["head"] + 0.075 * s * lean_ax + 0.015 * s * lean_fwd
+    add("head", "head", _capsule(c, lean_ax, lean_fwd, np.cross(lean_ax, lean_fwd), 0.0, 0.0,
+                                 [(0, 0.098 * s, 0.078 * s)], (0.115 * s, 0.115 * s), sides=20))  # fmt: skip
 
     for side in ("L", "R"):
         def seg(bone: str) -> tuple[np.ndarray, np.ndarray, float]:
@@ -316,8 +319,8 @@ def _proxy_pieces(mats: np.ndarray, tails: np.ndarray) -> list[_Piece]:
         h, _, length = seg(f"{side}_collar")
         u, v, ax = frame(f"{side}_collar")
         add(f"{side}_shoulder_cap", f"{side}_collar",
-            _capsule(h, ax, u, v, 0.0, length, [(0, 0.05 * s, 0.05 * s), (1, 0.058 * s, 0.058 * s)],
-                     (0.04 * s, 0.05 * s)))  # fmt: skip
+            _capsule(h, ax, u, v, 0.0, length, [(0, 0.05 * s, 0.05 * s), (1, 0.064 * s, 0.064 * s)],
+                     (0.04 * s, 0.062 * s)))  # fmt: skip
         limbs = (  # (piece, bone, profile (t, ru, rv) in units of s, cap lengths in units of s)
             ("upper_arm", "shoulder", [(0, .056, .056), (.35, .05, .052), (1, .041, .041)], (.05, .041)),
             ("forearm", "elbow", [(0, .04, .041), (.25, .037, .041), (1, .026, .032)], (.04, .029)),
