@@ -275,7 +275,7 @@ def _proxy_pieces(mats: np.ndarray, tails: np.ndarray) -> list[_Piece]:
         (z_sh, cw, 0.11 * s), (z_sh + 0.03 * s, 0.93 * cw, 0.1 * s), (z_sh + 0.06 * s, 0.72 * cw, 0.08 * s),
         (z_top - 0.02 * s, 0.45 * cw, 0.065 * s), (z_top, 0.3 * cw, 0.05 * s),
     ]  # fmt: skip
-    hgt = np.maximum.accumulate(np.array([r[0] for r in rows]) + 1e-4 * np.arange(len(rows)))
+    hgt = np.maximum.accumulate(np.array([r[0] for r in rows]) + 1e-4 * s * np.arange(len(rows)))
     spine = ("pelvis", "spine1", "spine2", "spine3", "neck")
     zs = np.array([z[n] for n in spine])
     off = np.array([J[n] - J["pelvis"] - z[n] * up for n in spine])  # the spine's sideways/forward offsets

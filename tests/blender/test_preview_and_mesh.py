@@ -34,20 +34,20 @@ def test_proxy_mesh_is_skinned_to_every_bone_and_follows_the_pose(bpy_scene):
     mods = [m for m in body.modifiers if m.type == "ARMATURE"]
     assert len(mods) == 1 and mods[0].object == obj
     rest = _evaluated_vertices(body)
-    # the cylinders start at the bone heads: every joint has vertices within 10 cm of it
+    # the body wraps the skeleton: every joint has vertices within 12 cm of it (the spine's, inside the torso)
     heads = np.array([obj.data.bones[n].head_local for n in pm.JOINT_NAMES])
-    assert np.linalg.norm(rest[:, None] - heads[None], axis=2).min(axis=0).max() < 0.1
-    knee = pm.JOINT_NAMES.index("L_knee")
-    per_bone = len(rest) // pm.NUM_JOINTS
-    shin = slice(knee * per_bone, (knee + 1) * per_bone)
+    assert np.linalg.norm(rest[:, None] - heads[None], axis=2).min(axis=0).max() < 0.12
+    weights = np.zeros((len(rest), pm.NUM_JOINTS))
+    for v in body.data.vertices:
+        for g in v.groups:
+            weights[v.index, g.group] = g.weight  # the groups are in joint order (asserted above)
+    shin = weights[:, pm.L_KNEE] > 0
     obj.pose.bones["L_knee"].rotation_quaternion = (np.cos(0.5), np.sin(0.5), 0.0, 0.0)  # 1 rad about X
     bpy.context.view_layer.update()
     posed = _evaluated_vertices(body)
     assert np.linalg.norm(posed[shin] - rest[shin], axis=1).max() > 0.1  # the shin swings with its bone
-    untouched = np.ones(len(rest), bool)
-    for n in ("L_knee", "L_ankle", "L_foot"):  # the bone and its children move; nothing else does
-        j = pm.JOINT_NAMES.index(n)
-        untouched[j * per_bone:(j + 1) * per_bone] = False
+    # the bone and its children move; nothing else does
+    untouched = weights[:, [pm.L_KNEE, pm.L_ANKLE, pm.L_FOOT]].sum(axis=1) == 0
     np.testing.assert_allclose(posed[untouched], rest[untouched], atol=1e-6)
 
 
