@@ -2,6 +2,7 @@
 
     python -m blender_addon.batch --prompt "a person walks forward" --length 4 --samples 3 --out scene.blend
     python -m blender_addon.batch --joints motion.npy --out scene.blend --export clip.fbx
+    python -m blender_addon.batch --joints motion.npy --proxy-mesh --export clip.fbx   # with a skinned body
     python -m blender_addon.batch --prompt "a person waves" --target character.fbx --out scene.blend --export out.fbx
     blender --background --factory-startup --python-exit-code 1 --python blender_addon/batch.py -- \
         --prompt "a person jumps" --worker-python .venv/bin/python --out scene.blend --export clip.usdc
@@ -88,6 +89,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--in-place", action="store_true", help="remove the horizontal root motion")
     p.add_argument("--template-rig", action="store_true",
                    help="use the skeleton template's rig instead of one fitted to the motion")  # fmt: skip
+    p.add_argument("--proxy-mesh", action="store_true",
+                   help="give the new SMPL-22 rig a skinned mannequin body; FBX and USD exports carry it")  # fmt: skip
     p.add_argument("--target", type=Path,
                    help="key this character (.fbx, .glb, .gltf or .blend) instead of a new SMPL-22 rig")  # fmt: skip
     p.add_argument("--armature", help="the --target file's armature object to key (needed when it has several)")
@@ -223,8 +226,9 @@ def _check_args(args: argparse.Namespace) -> None:
                                        ("--no-foot-lock", args.no_foot_lock)) if on]  # fmt: skip
         if given:
             raise ValueError(f"{', '.join(given)}: only with --target (a new SMPL-22 rig has no other armature)")
-    elif args.template_rig:
-        raise ValueError("--template-rig: only without --target (the character's own armature is keyed)")
+    elif args.template_rig or args.proxy_mesh:
+        flag = "--template-rig" if args.template_rig else "--proxy-mesh"
+        raise ValueError(f"{flag}: only without --target (the character's own armature is keyed)")
     if args.joints is not None:
         given = [f"--{k.replace('_', '-')}" for k in GENERATION_FLAGS if getattr(args, k) not in (None, "")]
         if given or args.samples != 1:
@@ -280,7 +284,7 @@ def _key_and_write(args: argparse.Namespace, obj: bpy.types.Object | None, joint
     if obj is None:
         bpy.ops.wm.read_factory_settings(use_empty=True)
         rest = None if args.template_rig else posemath.fit_rest_joints(joints)
-        obj = build_rig(bpy.context.scene, rest, name="SMPL22")
+        obj = build_rig(bpy.context.scene, rest, name="SMPL22", proxy_mesh=args.proxy_mesh)
     scene = bpy.context.scene
     keyer = motion_keyer(foot_lock=not args.no_foot_lock, exact_joints=args.exact_joints)
     keyed = keyer(obj, joints, name=name, scene=scene, in_place=args.in_place, report=report, contacts=contacts)

@@ -1,6 +1,7 @@
 """Export an animated armature: FBX and USD with Blender's exporters (BLENDER.md §7), BVH as the CLI writes it.
 
-Each export writes to a temporary file next to the target and renames it, so a failed
+A rig's proxy body (``rig.proxy_meshes``) goes into FBX and USD files with it, skinned; other meshes do
+not. Each export writes to a temporary file next to the target and renames it, so a failed
 export leaves no half-written file. The selection, active object, frame range, current
 frame and active sample are restored afterwards.
 """
@@ -18,7 +19,7 @@ import numpy as np
 
 from . import posemath as pm
 from .keying import activate_sample
-from .rig import is_smpl_rig
+from .rig import is_smpl_rig, proxy_meshes
 
 __all__ = ["FORMATS", "export_motion", "format_of"]
 
@@ -36,7 +37,8 @@ def format_of(path: str | os.PathLike[str]) -> str:
 @contextlib.contextmanager
 def _exporting(obj: bpy.types.Object, scene: bpy.types.Scene, frames: tuple[int, int],
                sample: bpy.types.Action | None) -> Iterator[None]:  # fmt: skip
-    """Only ``obj`` selected and active, the scene on ``frames``, ``sample`` shown; all restored on exit."""
+    """Only ``obj`` (and its proxy body) selected, ``obj`` active, the scene on ``frames``, ``sample`` shown;
+    all restored on exit."""
     view_layer = bpy.context.view_layer
     selected = [o for o in view_layer.objects if o.select_get()]
     active = view_layer.objects.active
@@ -48,7 +50,8 @@ def _exporting(obj: bpy.types.Object, scene: bpy.types.Scene, frames: tuple[int,
     try:
         for o in selected:
             o.select_set(False)
-        obj.select_set(True)
+        for o in (obj, *_bodies(obj)):
+            o.select_set(True)
         view_layer.objects.active = obj
         if sample is not None:
             activate_sample(obj, sample)
@@ -63,12 +66,19 @@ def _exporting(obj: bpy.types.Object, scene: bpy.types.Scene, frames: tuple[int,
                 ad.action = old_action
             if old_slot is not None and ad.action_slot != old_slot:
                 ad.action_slot = old_slot
-        obj.select_set(False)
+        for o in (obj, *_bodies(obj)):
+            o.select_set(False)
         for o in selected:
             o.select_set(True)
         view_layer.objects.active = active
         scene.frame_start, scene.frame_end = old[0], old[1]
         scene.frame_set(old[2])
+
+
+def _bodies(obj: bpy.types.Object) -> list[bpy.types.Object]:
+    """The proxy body meshes of ``obj`` (``rig.build_rig(..., proxy_mesh=True)``) in the view layer."""
+    names = bpy.context.view_layer.objects.keys()
+    return [m for m in proxy_meshes(obj) if m.name in names]
 
 
 def smpl_bones(obj: bpy.types.Object) -> list[str]:
@@ -121,7 +131,7 @@ def _write(kind: str, tmp: str, frames: tuple[int, int], y_up: bool) -> None:
         ad = bpy.context.view_layer.objects.active.animation_data
         strips = ad is not None and any(not tr.mute and len(tr.strips) for tr in ad.nla_tracks)
         result = bpy.ops.export_scene.fbx(
-            filepath=tmp, use_selection=True, object_types={"ARMATURE"}, bake_anim=True,
+            filepath=tmp, use_selection=True, object_types={"ARMATURE", "MESH"}, bake_anim=True,
             bake_anim_use_all_actions=False, bake_anim_use_nla_strips=bool(strips), bake_anim_step=1.0,
             bake_anim_simplify_factor=0.0, bake_anim_force_startend_keying=True, add_leaf_bones=False,
         )  # fmt: skip

@@ -284,14 +284,18 @@ def _proxy_pieces(mats: np.ndarray, tails: np.ndarray) -> list[_Piece]:
         o = np.stack([np.interp(h, zs, off[:, k]) for k in range(3)], axis=-1)
         return J["pelvis"] + h[:, None] * up + o
 
-    ctr = centre(hgt)
-    poles = tuple(centre(np.array([h]))[0] for h in (hgt[0] - 0.02 * s, hgt[-1] + 0.01 * s))
-    verts, faces = _lathe(ctr, np.array([r[1] for r in rows]), np.array([r[2] for r in rows]), left, back,
-                          poles, _TORSO_SIDES)  # fmt: skip
-    vz = (verts - J["pelvis"]) @ up
     cuts = zs[1:4]  # spine1, spine2, spine3: where one bone's rings hand over to the next
     gaps = np.diff(np.r_[zs[0], cuts, zs[4]])
     band = np.array([min(0.04 * s, 0.45 * gaps[k], 0.45 * gaps[k + 1]) for k in range(3)])
+    # rings at the profile's heights, at each hand-over's ends and middle (every spine bone gets some), between
+    dense = np.union1d(hgt, np.r_[cuts - band, cuts, cuts + band])
+    dense = dense[(dense >= hgt[0]) & (dense <= hgt[-1])]
+    dense = np.union1d(dense, 0.5 * (dense[1:] + dense[:-1]))
+    ctr = centre(dense)
+    poles = tuple(centre(np.array([h]))[0] for h in (hgt[0] - 0.02 * s, hgt[-1] + 0.01 * s))
+    verts, faces = _lathe(ctr, np.interp(dense, hgt, [r[1] for r in rows]), np.interp(dense, hgt, [r[2] for r in rows]),
+                          left, back, poles, _TORSO_SIDES)  # fmt: skip
+    vz = (verts - J["pelvis"]) @ up
     t = np.clip((vz[:, None] - cuts + band) / (2 * band), 0.0, 1.0)  # (n, 3): share of the upper bone
     t = np.c_[np.ones(len(vz)), t, np.zeros(len(vz))]
     pieces.append(_Piece("torso", spine[:4], verts, faces, t[:, :4] - t[:, 1:]))

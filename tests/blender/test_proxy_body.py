@@ -71,6 +71,7 @@ def test_proportions_are_human_for_the_rigs_size(bpy_scene, which):
     rest = _rests()[which]
     obj, body = _body(bpy_scene, rest)
     m = measures(obj, body)
+    assert (_weights(body) > 0).any(axis=0).all()  # every bone carries some of the body
     assert m["hip_width"] > m["waist_width"] > 1.8 * m["thigh_width"]  # a torso, not a thin stick
     assert m["thigh_width"] > 1.2 * m["shin_width"]
     assert m["upper_arm_width"] > 1.2 * m["forearm_width"]
@@ -192,3 +193,44 @@ def test_remove_rig_and_a_failed_generate_leave_no_body_behind(bpy_scene):
     assert _counts() == before
     keyed = generate.generate_into_scene(bpy_scene, req, lambda *_: joints[None], proxy_mesh=True)
     assert len(rig.proxy_meshes(keyed.obj)) == 1
+
+
+def test_batch_exports_carry_the_skinned_body(bpy_scene, tmp_path):
+    """``--proxy-mesh``: the FBX, read back by Blender's importer at its defaults, holds the body skinned to the
+    armature and posed as it was; the USD holds a mesh bound to the skeleton."""
+    from blender_addon import batch
+
+    joints = fixture_motion("01_walk_turn")[:60]
+    np.save(tmp_path / "walk.npy", joints.astype(np.float32))
+    argv = ["--joints", str(tmp_path / "walk.npy"), "--proxy-mesh", "--export", str(tmp_path / "walk.fbx"),
+            "--export", str(tmp_path / "walk.usda")]  # fmt: skip
+    assert batch.main(argv) == 0
+    (body,) = rig.proxy_meshes(bpy.data.objects["SMPL22"])
+    frames = (1, 40)
+    want = {}
+    for f in frames:
+        bpy.context.scene.frame_set(f)
+        want[f] = evaluated_vertices(body)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert bpy.ops.import_scene.fbx(filepath=str(tmp_path / "walk.fbx")) == {"FINISHED"}
+    (mesh,) = [o for o in bpy.data.objects if o.type == "MESH"]
+    (arm,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    mods = [m for m in mesh.modifiers if m.type == "ARMATURE"]
+    assert len(mods) == 1 and mods[0].object == arm
+    assert {g.name for g in mesh.vertex_groups} == set(pm.JOINT_NAMES)
+    assert len(mesh.data.vertices) == len(want[1])
+    for f in frames:  # the imported body is where the exported one was, frame by frame
+        bpy.context.scene.frame_set(f)
+        got = evaluated_vertices(mesh)
+        d = np.linalg.norm(got[:, None] - want[f][None], axis=2).min(axis=1)
+        assert d.max() < 1e-3
+    assert np.abs(want[40] - want[1]).max() > 0.1  # the body moved between the two frames
+    usd = pytest.importorskip("pxr.Usd")
+    from pxr import UsdGeom, UsdSkel
+
+    stage = usd.Stage.Open(str(tmp_path / "walk.usda"))
+    meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    assert len(meshes) == 1 and len(UsdGeom.Mesh(meshes[0]).GetPointsAttr().Get()) == len(want[1])
+    binding = UsdSkel.BindingAPI(meshes[0])
+    assert binding.GetSkeletonRel().GetTargets() or binding.GetInheritedSkeleton()
+    assert len(binding.GetJointIndicesAttr().Get()) > 0
