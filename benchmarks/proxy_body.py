@@ -2,12 +2,12 @@
 
     PYTHONPATH=. .venv/bin/python benchmarks/proxy_body.py [--out assets/previews/proxy_body.png]
 
-Prints the body's measures on the template rig (stature, head height, widths of the torso and the
-limbs across their bones' middles: ``tests/blender/body_measures.py``, as the tests measure them) and writes
-a Workbench picture of three panels: the template rig at its rest (T-pose), and a rig fitted to a
-fixture motion (``tests/fixtures/humanml3d_repr``: real HumanML3D joints ``upstream_012314``, and
-the ``01_walk_turn`` walk) keyed with ``keying.key_motion`` and shown at one frame each. Needs libEGL
-(BLENDER.md §1); the measures do not.
+Prints the body's measures (stature, head height, widths of the torso and the limbs across their bones'
+middles: ``tests/blender/body_measures.py``, as the tests measure them) on the template rig, on one scaled
+by 0.6 and on one fitted to real joints, and writes a Workbench picture of three panels: the template rig
+at its rest (T-pose), then rigs fitted to fixture motions (``tests/fixtures/humanml3d_repr``: real HumanML3D
+joints ``upstream_012314``, and the ``01_walk_turn`` walk) keyed with ``keying.key_motion``, one frame each.
+``--no-render`` prints the measures only; the picture needs libEGL (BLENDER.md §1).
 """
 
 from __future__ import annotations
@@ -120,7 +120,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-render", action="store_true", help="print the measures only")
     args = parser.parse_args(argv)
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    for label, rest in (("template", None), ("template x 0.6", 0.6 * rig.template_rest_joints())):
+    rests = (("template", None), ("template x 0.6", 0.6 * rig.template_rest_joints()),
+             ("fitted to upstream_012314", pm.fit_rest_joints(fixture_motion("upstream_012314"))))
+    for label, rest in rests:
         obj = rig.build_rig(bpy.context.scene, rest, proxy_mesh=True)
         m = measures(obj, rig.proxy_meshes(obj)[0])
         print(f"{label}: " + ", ".join(f"{k} {v * 100:.1f} cm" for k, v in m.items())

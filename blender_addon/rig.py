@@ -221,6 +221,14 @@ def _capsule(origin: np.ndarray, axis: np.ndarray, u: np.ndarray, v: np.ndarray,
     return _lathe(centers, np.asarray(rus), np.asarray(rvs), u, v, poles, sides)
 
 
+def _smooth_interp(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, sigma: float) -> np.ndarray:
+    """``np.interp(x, xp, fp)`` with its kinks rounded: the polyline blurred by a Gaussian of ``sigma``."""
+    fine = np.linspace(xp[0], xp[-1], 400)
+    f = np.interp(fine, xp, fp)
+    k = np.exp(-0.5 * ((fine[:, None] - fine[None]) / sigma) ** 2)
+    return np.interp(x, fine, (k @ f) / k.sum(axis=1))
+
+
 def _unit3(x: np.ndarray) -> np.ndarray:
     return x / np.linalg.norm(x)
 
@@ -293,8 +301,8 @@ def _proxy_pieces(mats: np.ndarray, tails: np.ndarray) -> list[_Piece]:
     dense = np.union1d(dense, 0.5 * (dense[1:] + dense[:-1]))
     ctr = centre(dense)
     poles = tuple(centre(np.array([h]))[0] for h in (hgt[0] - 0.02 * s, hgt[-1] + 0.01 * s))
-    verts, faces = _lathe(ctr, np.interp(dense, hgt, [r[1] for r in rows]), np.interp(dense, hgt, [r[2] for r in rows]),
-                          left, back, poles, _TORSO_SIDES)  # fmt: skip
+    widths = [_smooth_interp(dense, hgt, np.array([r[k] for r in rows]), 0.02 * s) for k in (1, 2)]
+    verts, faces = _lathe(ctr, widths[0], widths[1], left, back, poles, _TORSO_SIDES)
     vz = (verts - J["pelvis"]) @ up
     t = np.clip((vz[:, None] - cuts + band) / (2 * band), 0.0, 1.0)  # (n, 3): share of the upper bone
     t = np.c_[np.ones(len(vz)), t, np.zeros(len(vz))]
