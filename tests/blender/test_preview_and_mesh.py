@@ -160,3 +160,31 @@ def test_create_rig_operator_adds_the_mesh_when_asked(addon):
     addon.mdd.proxy_mesh = True
     assert bpy.ops.mdd.create_rig() == {"FINISHED"}
     assert len(rig.proxy_meshes(addon.mdd.target)) == 1
+
+
+def test_import_joints_gives_its_new_rig_the_body_when_asked(addon, tmp_path, monkeypatch):
+    from blender_addon import operators
+
+    np.save(tmp_path / "walk.npy", _fixture("01_walk_turn")[:40])
+    addon.mdd.proxy_mesh = True
+    assert bpy.ops.mdd.import_joints(filepath=str(tmp_path / "walk.npy")) == {"FINISHED"}
+    (body,) = rig.proxy_meshes(addon.mdd.target)
+    assert len(body.data.vertices) > 1000
+    addon.mdd.target = None
+    before = _counts()
+    made = []
+
+    def failing_keyer(obj, *_a, **_k):
+        made.append(len(rig.proxy_meshes(obj)))
+        raise ValueError("keying failed")
+
+    monkeypatch.setattr(operators, "_keyer", lambda _context: failing_keyer)
+    with pytest.raises(RuntimeError, match="keying failed"):
+        bpy.ops.mdd.import_joints(filepath=str(tmp_path / "walk.npy"))
+    assert made == [1] and _counts() == before  # the failed import's new rig and its body are gone
+
+
+def _fixture(case):
+    from addon_helpers import fixture_motion
+
+    return fixture_motion(case)
