@@ -67,8 +67,8 @@ def build_rig(
     ``rest_joints=None`` uses the skeleton template (``template_rest_joints``). The object is
     linked to ``collection`` (default: the scene's master collection). The active object
     and mode are restored afterwards; on an error nothing new is left in ``bpy.data``.
-    ``proxy_mesh=True`` adds a skinned body (:func:`proxy_meshes`) so the rig shows in renders;
-    remove the rig with :func:`remove_rig`, which takes the mesh with it.
+    ``proxy_mesh=True`` adds a skinned mannequin body sized from the rest (:func:`proxy_meshes`), so the rig
+    shows in renders; remove the rig with :func:`remove_rig`, which takes the mesh with it.
     """
     rest_y = template_rest_joints() if rest_joints is None else np.asarray(rest_joints, dtype=np.float64)
     if rest_y.shape != (pm.NUM_JOINTS, 3) or not np.isfinite(rest_y).all():
@@ -145,9 +145,11 @@ def remove_rig(obj: bpy.types.Object) -> None:
 # template gets an adult of about 1.75 m). Each limb piece is a tapered capsule rigidly weighted to its bone
 # (the rounded ends overlap at the joints like a mannequin's); the torso is one piece from the crotch to the
 # base of the neck, its rings weighted to pelvis/spine1/spine2/spine3 with a linear blend across each
-# spine joint; the head is an ellipsoid above the head joint; the feet are flat blocks whose soles lie
-# level when the ankle bone points down to the ball of the foot as it does standing (HumanML3D's ankles
-# stand ~6 cm above the toes' joint).
+# spine joint (4 cm, less where joints are closer); the head is an ellipsoid above the head joint, leant
+# back 20 degrees; the feet are flat blocks whose soles lie level when the ankle bone points down to the
+# ball of the foot as it does standing (HumanML3D's ankles stand ~6 cm above the toes' joint). The
+# template rig measures (benchmarks/proxy_body.py): stature 1.75 m, head 22.5 cm (12.9 %), hips 35 cm,
+# waist 33 cm, thigh 14.6 cm, shin 9.9 cm, upper arm 9.6 cm, forearm 6.7 cm across.
 
 _TEMPLATE_CHAIN = 1.475  # ankle-knee-hip-pelvis-spine-neck-head chain of the template rest (metres)
 _SIDES = 16  # vertices around a limb piece
