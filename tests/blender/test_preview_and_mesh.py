@@ -34,20 +34,20 @@ def test_proxy_mesh_is_skinned_to_every_bone_and_follows_the_pose(bpy_scene):
     mods = [m for m in body.modifiers if m.type == "ARMATURE"]
     assert len(mods) == 1 and mods[0].object == obj
     rest = _evaluated_vertices(body)
-    # the cylinders start at the bone heads: every joint has vertices within 10 cm of it
+    # the body wraps the skeleton: every joint has vertices within 12 cm of it (the spine's, inside the torso)
     heads = np.array([obj.data.bones[n].head_local for n in pm.JOINT_NAMES])
-    assert np.linalg.norm(rest[:, None] - heads[None], axis=2).min(axis=0).max() < 0.1
-    knee = pm.JOINT_NAMES.index("L_knee")
-    per_bone = len(rest) // pm.NUM_JOINTS
-    shin = slice(knee * per_bone, (knee + 1) * per_bone)
+    assert np.linalg.norm(rest[:, None] - heads[None], axis=2).min(axis=0).max() < 0.12
+    weights = np.zeros((len(rest), pm.NUM_JOINTS))
+    for v in body.data.vertices:
+        for g in v.groups:
+            weights[v.index, g.group] = g.weight  # the groups are in joint order (asserted above)
+    shin = weights[:, pm.L_KNEE] > 0
     obj.pose.bones["L_knee"].rotation_quaternion = (np.cos(0.5), np.sin(0.5), 0.0, 0.0)  # 1 rad about X
     bpy.context.view_layer.update()
     posed = _evaluated_vertices(body)
     assert np.linalg.norm(posed[shin] - rest[shin], axis=1).max() > 0.1  # the shin swings with its bone
-    untouched = np.ones(len(rest), bool)
-    for n in ("L_knee", "L_ankle", "L_foot"):  # the bone and its children move; nothing else does
-        j = pm.JOINT_NAMES.index(n)
-        untouched[j * per_bone:(j + 1) * per_bone] = False
+    # the bone and its children move; nothing else does
+    untouched = weights[:, [pm.L_KNEE, pm.L_ANKLE, pm.L_FOOT]].sum(axis=1) == 0
     np.testing.assert_allclose(posed[untouched], rest[untouched], atol=1e-6)
 
 
@@ -160,3 +160,31 @@ def test_create_rig_operator_adds_the_mesh_when_asked(addon):
     addon.mdd.proxy_mesh = True
     assert bpy.ops.mdd.create_rig() == {"FINISHED"}
     assert len(rig.proxy_meshes(addon.mdd.target)) == 1
+
+
+def test_import_joints_gives_its_new_rig_the_body_when_asked(addon, tmp_path, monkeypatch):
+    from blender_addon import operators
+
+    np.save(tmp_path / "walk.npy", _fixture("01_walk_turn")[:40])
+    addon.mdd.proxy_mesh = True
+    assert bpy.ops.mdd.import_joints(filepath=str(tmp_path / "walk.npy")) == {"FINISHED"}
+    (body,) = rig.proxy_meshes(addon.mdd.target)
+    assert len(body.data.vertices) > 1000
+    addon.mdd.target = None
+    before = _counts()
+    made = []
+
+    def failing_keyer(obj, *_a, **_k):
+        made.append(len(rig.proxy_meshes(obj)))
+        raise ValueError("keying failed")
+
+    monkeypatch.setattr(operators, "_keyer", lambda _context: failing_keyer)
+    with pytest.raises(RuntimeError, match="keying failed"):
+        bpy.ops.mdd.import_joints(filepath=str(tmp_path / "walk.npy"))
+    assert made == [1] and _counts() == before  # the failed import's new rig and its body are gone
+
+
+def _fixture(case):
+    from addon_helpers import fixture_motion
+
+    return fixture_motion(case)
