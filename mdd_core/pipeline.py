@@ -102,6 +102,13 @@ class MDDOutput:
 # ---------------------------------------------------------------------------
 
 
+def frame_limits(skeleton: Any, frames_per_token: int, max_tokens: int) -> tuple[int, int]:
+    """(min, max) frames a token model generates: the skeleton's range within ``max_tokens``, in whole tokens."""
+    low = skeleton.min_frames + (-skeleton.min_frames) % frames_per_token
+    high = min(skeleton.max_frames, max_tokens * frames_per_token)
+    return low, high - high % frames_per_token
+
+
 class MDDPipeline:
     """Text -> motion tokens -> features -> joints. ``__call__`` is the one entry point (CLI, worker, add-on)."""
 
@@ -115,11 +122,9 @@ class MDDPipeline:
         self.sampling = {"scale": DEFAULT_SCALE, "steps": schedule.num_timesteps, "guidance": "probability",
                          **(sampling or {})}
         _check_components(self)
-        fpt = vq_vae.config.frames_per_token
-        self.frames_per_token = fpt
-        self.min_frames = self.skeleton.min_frames + (-self.skeleton.min_frames) % fpt
-        self.max_frames = min(self.skeleton.max_frames, denoiser.config.max_positions * fpt)
-        self.max_frames -= self.max_frames % fpt
+        self.frames_per_token = vq_vae.config.frames_per_token
+        self.min_frames, self.max_frames = frame_limits(self.skeleton, self.frames_per_token,
+                                                        denoiser.config.max_positions)
         self._progress = {"disable": False}
         for module in (vq_vae, text_encoder, denoiser):
             module.eval()

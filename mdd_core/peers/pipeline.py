@@ -36,7 +36,7 @@ from mdd_core.errors import CheckpointError
 from mdd_core.io import atomic_folder, atomic_write_text, read_json
 from mdd_core.peers.ar import ARTransformer
 from mdd_core.peers.masked import DEFAULT_ITERATIONS, DEFAULT_SCALE, MaskedTransformer
-from mdd_core.pipeline import INDEX_NAME, MDDOutput, MDDPipeline, _load_text_encoder
+from mdd_core.pipeline import INDEX_NAME, MDDOutput, MDDPipeline, _load_text_encoder, frame_limits
 from mdd_core.pretrained import CONFIG_NAME, WEIGHTS_NAME
 from mdd_core.representation import features_to_joints
 from mdd_core.skeleton import get_skeleton
@@ -99,11 +99,8 @@ class PeerPipeline:
                             f"{self.skeleton.feature_dim}")
         if problems:
             raise ValueError("pipeline components do not fit together: " + "; ".join(problems))
-        fpt = vq_vae.config.frames_per_token
-        self.frames_per_token = fpt
-        self.min_frames = self.skeleton.min_frames + (-self.skeleton.min_frames) % fpt
-        self.max_frames = min(self.skeleton.max_frames, peer.config.max_tokens * fpt)
-        self.max_frames -= self.max_frames % fpt
+        self.frames_per_token = vq_vae.config.frames_per_token
+        self.min_frames, self.max_frames = frame_limits(self.skeleton, self.frames_per_token, peer.config.max_tokens)
         self._progress = {"disable": True}
         for module in (vq_vae, text_encoder, peer):
             module.eval()

@@ -7,7 +7,7 @@ import dataclasses
 
 from mdd_core.config import ConfigBase
 from mdd_core.diffusion.data import SPAN_RULES
-from mdd_core.training.options import LoopOptions, add_loop_arguments, options_from_args
+from mdd_core.training.options import LoopOptions, add_loop_arguments, add_run_arguments, options_from_args
 
 KINDS = ("ar", "masked")
 
@@ -99,10 +99,5 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-every", type=int, default=d.log_every)
     p.add_argument("--text-batch", type=int, default=d.text_batch, help="captions per backbone batch when caching")
     p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
-    p.add_argument("--resume-intact", action="store_true",
-                   help="resume; when the latest checkpoint is corrupt, from the newest intact one")
-    p.add_argument("--stop-after", type=int, default=None, help="checkpoint and stop at this step (sessions)")
-    p.add_argument("--device", default=None, help="cpu, cuda (default: cuda:LOCAL_RANK if available)")
-    p.add_argument("--no-progress", action="store_true")
+    add_run_arguments(p)
     add_loop_arguments(p)

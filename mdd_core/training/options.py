@@ -31,6 +31,16 @@ class LoopOptions:
 LOOP_FIELDS = tuple(f.name for f in dataclasses.fields(LoopOptions))  # may be missing from a Namespace
 
 
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """``--resume --resume-intact --stop-after --device --no-progress``: how a trainer's run is driven."""
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out, if any")
+    p.add_argument("--resume-intact", action="store_true",
+                   help="resume; when the latest checkpoint is corrupt, from the newest intact one")
+    p.add_argument("--stop-after", type=int, default=None, help="checkpoint and stop at this step (sessions)")
+    p.add_argument("--device", default=None, help="cpu, cuda (default: cuda:LOCAL_RANK if available)")
+    p.add_argument("--no-progress", action="store_true")
+
+
 def add_loop_arguments(p: argparse.ArgumentParser) -> None:
     """``--precision --tf32 --compile --workers --allow-changes`` (see training/loop.py)."""
     d = LoopOptions()
