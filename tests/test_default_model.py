@@ -50,8 +50,8 @@ def test_generates_plausible_motion_at_the_requested_length(pipe: MDDPipeline) -
 #   [print(repr(s), p(s, frames=48, steps=10, seed=0, output_type='tokens').tokens[0].tolist()) for s in PINNED]"
 # (PINNED's prompts) and paste them here.
 PINNED = {
-    "a person walks forward": [323, 193, 403, 403, 109, 193, 323, 403, 178, 403, 403, 323],
-    "a person jumps up and down": [448, 16, 16, 16, 29, 433, 433, 247, 433, 508, 453, 449],
+    "a person walks forward": [417, 385, 444, 278, 278, 288, 108, 108, 391, 308, 183, 442],
+    "a person jumps up and down": [16, 16, 16, 272, 251, 433, 197, 251, 16, 82, 422, 109],
 }
 
 

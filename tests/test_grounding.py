@@ -20,9 +20,9 @@ from mdd_core.timeline import LEAVES_FLOOR_M, floor_summary, run_request
 needs_model = pytest.mark.skipif(not (DEFAULT_MODEL_DIR / "model_index.json").is_file(),
                                  reason=f"no default model in {DEFAULT_MODEL_DIR}")
 README_TIMELINE = [("a person walks forward", 10), ("a person jumps", 5), ("a person sits down", 15)]
-# the first window of the README's timeline (seed 0), then the "standing still" code that floats
-WALK = [202, 193, 178, 193, 193, 202, 305, 305, 305, 305, 305, 202, 202, 178, 323, 193, 305, 305, 178, 305, 193]
-FLOATING_CODE = 416
+# a walk of the default model ("a person walks forward", 84 frames, seed 0), then a code that floats
+WALK = [161, 108, 385, 396, 386, 278, 308, 391, 278, 94, 94, 94, 15, 389, 389, 15, 15, 15, 389, 389, 292]
+FLOATING_CODE = 47
 
 
 @pytest.fixture(scope="module")
@@ -121,10 +121,11 @@ def test_a_floating_tail_is_re_encoded_on_the_floor(pipe):
 @needs_model
 @pytest.mark.slow
 def test_the_readme_timeline_stays_on_the_floor_as_single_windows_do(pipe):
-    """Seed 3 (window 0 sampled with the request's seed): chained as sampled, window 4 (the start of
-    "sits down") stands 0.12 m up; issue 22 measured 0.45-0.76 m with the seeding of its time. The
-    reference is single windows of the same prompts at seed 0, which stand on the floor (a single
-    "sits down" at seed 3 floats 0.48 m itself: the benchmark compares over many seeds)."""
+    """Seed 5 (window 0 sampled with the request's seed): chained as sampled, the "sits down" segment
+    floats 0.69 m with the default model of issue 18; issue 22 measured 0.45-0.76 m with the model and
+    seeding of its time. The reference is single windows of the same prompts at seed 0, which stand on
+    the floor (seeds 0-11 chained ungrounded: only seed 5 leaves it with this model; the benchmark
+    compares over many seeds and prompt lists)."""
     fps = pipe.fps
     singles = {p: pipe(p, frames=196, samples=1, seed=0).joints[0] for p, _ in README_TIMELINE if "jump" not in p}
     limit = max(physics_metrics(j, fps).floating_m for j in singles.values()) + 0.05
@@ -133,10 +134,10 @@ def test_the_readme_timeline_stays_on_the_floor_as_single_windows_do(pipe):
         return max(physics_metrics(out.joints[0, s.start_frame:s.end_frame], fps).floating_m
                    for s in out.segments if "jump" not in s.prompt)
 
-    chained = run_request(pipe, GenerationRequest.from_segments(README_TIMELINE, seed=3), ground=False)
+    chained = run_request(pipe, GenerationRequest.from_segments(README_TIMELINE, seed=5), ground=False)
     assert worst(chained) > limit and chained.off_floor  # the chain as sampled leaves the floor ...
-    assert "windows off the floor (> 0.15 m): sample 0 window 4" in floor_summary(chained)
-    out = run_request(pipe, GenerationRequest.from_segments(README_TIMELINE, seed=3))
+    assert "windows off the floor (> 0.15 m): sample 0 window " in floor_summary(chained)
+    out = run_request(pipe, GenerationRequest.from_segments(README_TIMELINE, seed=5))
     assert worst(out) <= limit and not out.off_floor  # ... grounded, it stands as single windows do
     assert "windows off the floor (> 0.15 m): none" in floor_summary(out)
     assert not out.jumps  # and the grounding added no visible jump at a seam
