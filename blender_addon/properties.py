@@ -93,8 +93,8 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
     )  # fmt: skip
     samples: IntProperty(name="Samples", description="How many variations to generate", min=1, max=16, default=3)
     seed: IntProperty(name="Seed", description="Random seed; the same seed repeats the result", min=0, default=0)
-    steps: IntProperty(name="Steps", description="Diffusion sampling steps (fewer is faster)", min=1, max=100,
-                       default=100)  # fmt: skip
+    steps: IntProperty(name="Steps", description="Diffusion sampling steps (fewer is faster; the default model's "
+                       "benchmark is as good at 10 as at 100)", min=1, max=100, default=10)  # fmt: skip
     target: PointerProperty(
         name="Target", type=bpy.types.Object, poll=_is_armature,
         description="Armature to animate; leave empty to create an SMPL-22 rig",

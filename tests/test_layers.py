@@ -23,7 +23,7 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("data", {"data"}),
     ("training", {"training"}),
     ("models", {"vq", "text", "diffusion", "export", "evaluation", "captioner"}),
-    ("pipeline", {"pipeline", "timeline", "grounding", "editing"}),
+    ("pipeline", {"pipeline", "peers", "timeline", "grounding", "editing"}),
     ("front ends", {"generate", "edit_cmd", "worker", "eval_cmd", "train_cmd", "convert_cmd", "cli", "__main__"}),
 ]
 RANK = {unit: i for i, (_, units) in enumerate(LAYERS) for unit in units}
