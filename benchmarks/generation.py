@@ -330,7 +330,8 @@ def peer_latency(spec: str, device: torch.device, repeats: int, sample_counts=(1
                  for p in (x.strip() for x in spec.split(",")) if p]
     mdd = default_pipeline(device)
     prompt = "a person walks forward and waves with the right hand"
-    print(f"\npeers beside MDD (default size, random weights), 196 frames, median of {repeats}")
+    weights = "random weights" if spec == "random" else "trained weights"
+    print(f"\npeers beside MDD (the default model's size, {weights}), 196 frames, median of {repeats}")
     print(f"{'pipeline':58s} {'samples':>7s} {'seconds':>9s} {'x MDD 100':>9s}  peak memory")
     with torch.inference_mode():
         for samples in sample_counts:
