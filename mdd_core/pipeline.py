@@ -29,7 +29,7 @@ import os
 import secrets
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import torch
@@ -109,8 +109,26 @@ def frame_limits(skeleton: Any, frames_per_token: int, max_tokens: int) -> tuple
     return low, high - high % frames_per_token
 
 
-class MDDPipeline:
+class TorchComponents:
+    """``device`` and ``to`` over a pipeline's torch modules, named by ``components`` (the last one's
+    parameters tell the device); shared by MDDPipeline and the peers' pipeline."""
+
+    components: tuple[str, ...] = ()
+
+    @property
+    def device(self) -> torch.device:
+        return next(getattr(self, self.components[-1]).parameters()).device
+
+    def to(self, device: str | torch.device) -> Self:
+        for name in self.components:
+            getattr(self, name).to(device)
+        return self
+
+
+class MDDPipeline(TorchComponents):
     """Text -> motion tokens -> features -> joints. ``__call__`` is the one entry point (CLI, worker, add-on)."""
+
+    components = ("vq_vae", "text_encoder", "denoiser")  # the torch modules (device, to)
 
     def __init__(self, vq_vae: VQVAE, text_encoder: HSATextEncoder, denoiser: Denoiser,
                  schedule: MaskReplaceSchedule, *, skeleton: str = "t2m", fps: float | None = None,
@@ -130,15 +148,6 @@ class MDDPipeline:
             module.eval()
 
     # -- housekeeping -----------------------------------------------------------------
-
-    @property
-    def device(self) -> torch.device:
-        return next(self.denoiser.parameters()).device
-
-    def to(self, device: str | torch.device) -> MDDPipeline:
-        for module in (self.vq_vae, self.text_encoder, self.denoiser):
-            module.to(device)
-        return self
 
     @property
     def limits(self) -> ModelLimits:

@@ -36,7 +36,7 @@ from mdd_core.errors import CheckpointError
 from mdd_core.io import atomic_folder, atomic_write_text, read_json
 from mdd_core.peers.ar import ARTransformer
 from mdd_core.peers.masked import DEFAULT_ITERATIONS, DEFAULT_SCALE, MaskedTransformer
-from mdd_core.pipeline import INDEX_NAME, MDDOutput, MDDPipeline, _load_text_encoder, frame_limits
+from mdd_core.pipeline import INDEX_NAME, MDDOutput, MDDPipeline, TorchComponents, _load_text_encoder, frame_limits
 from mdd_core.pretrained import CONFIG_NAME, WEIGHTS_NAME
 from mdd_core.representation import features_to_joints
 from mdd_core.skeleton import get_skeleton
@@ -66,8 +66,10 @@ def peer_kind(peer: Any) -> str:
     raise ValueError(f"not a peer model: {type(peer).__name__}")
 
 
-class PeerPipeline:
+class PeerPipeline(TorchComponents):
     """Text -> peer tokens -> features -> joints, as ``MDDPipeline`` (same output, same checks)."""
+
+    components = ("vq_vae", "text_encoder", "peer")  # the torch modules (device, to)
 
     # Borrowed from MDDPipeline: they read only the frame limits, fps and the text encoder.
     frames_from_seconds = MDDPipeline.frames_from_seconds
@@ -104,15 +106,6 @@ class PeerPipeline:
         self._progress = {"disable": True}
         for module in (vq_vae, text_encoder, peer):
             module.eval()
-
-    @property
-    def device(self) -> torch.device:
-        return next(self.peer.parameters()).device
-
-    def to(self, device: str | torch.device) -> PeerPipeline:
-        for module in (self.vq_vae, self.text_encoder, self.peer):
-            module.to(device)
-        return self
 
     # -- generation -----------------------------------------------------------------------------
 
