@@ -393,12 +393,17 @@ def _load_text_encoder(folder: Path, backbone: str | None) -> HSATextEncoder:
     return encoder.eval()
 
 
-def _check_index(index: dict[str, Any], path: Path) -> None:
-    if index.get("_class_name") != MDDPipeline.__name__:
-        raise CheckpointError(f"{path}: not an MDD pipeline (_class_name {index.get('_class_name')!r})")
-    if index.get("_format_version") != INDEX_FORMAT_VERSION:
+def check_index_header(index: dict[str, Any], path: Path, class_name: str, version: int, what: str) -> None:
+    """A ``model_index.json`` of ``class_name`` in format ``version``, or a CheckpointError saying it is not."""
+    if index.get("_class_name") != class_name:
+        raise CheckpointError(f"{path}: not {what} (_class_name {index.get('_class_name')!r})")
+    if index.get("_format_version") != version:
         raise CheckpointError(f"{path}: pipeline format version {index.get('_format_version')!r} is not supported "
-                              f"(expected {INDEX_FORMAT_VERSION})")
+                              f"(expected {version})")
+
+
+def _check_index(index: dict[str, Any], path: Path) -> None:
+    check_index_header(index, path, MDDPipeline.__name__, INDEX_FORMAT_VERSION, "an MDD pipeline")
     components = index.get("components")
     expected = {name: list(spec) for name, spec in COMPONENTS.items()}
     if components != expected:

@@ -36,7 +36,15 @@ from mdd_core.errors import CheckpointError
 from mdd_core.io import atomic_folder, atomic_write_text, read_json
 from mdd_core.peers.ar import ARTransformer
 from mdd_core.peers.masked import DEFAULT_ITERATIONS, DEFAULT_SCALE, MaskedTransformer
-from mdd_core.pipeline import INDEX_NAME, MDDOutput, MDDPipeline, TorchComponents, _load_text_encoder, frame_limits
+from mdd_core.pipeline import (
+    INDEX_NAME,
+    MDDOutput,
+    MDDPipeline,
+    TorchComponents,
+    _load_text_encoder,
+    check_index_header,
+    frame_limits,
+)
 from mdd_core.pretrained import CONFIG_NAME, WEIGHTS_NAME
 from mdd_core.representation import features_to_joints
 from mdd_core.skeleton import get_skeleton
@@ -229,11 +237,7 @@ class PeerPipeline(TorchComponents):
 
 def read_index(index: dict[str, Any], path: Path) -> str:
     """The kind of a peer pipeline's ``model_index.json``, or a CheckpointError saying what is wrong."""
-    if index.get("_class_name") != PeerPipeline.__name__:
-        raise CheckpointError(f"{path}: not a peer pipeline (_class_name {index.get('_class_name')!r})")
-    if index.get("_format_version") != INDEX_FORMAT_VERSION:
-        raise CheckpointError(f"{path}: peer pipeline format version {index.get('_format_version')!r} is not "
-                              f"supported (expected {INDEX_FORMAT_VERSION})")
+    check_index_header(index, path, PeerPipeline.__name__, INDEX_FORMAT_VERSION, "a peer pipeline")
     kind = index.get("kind")
     if kind not in KINDS:
         raise CheckpointError(f"{path}: kind must be one of {sorted(KINDS)}, got {kind!r}")
