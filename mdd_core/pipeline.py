@@ -251,14 +251,17 @@ class MDDPipeline(TorchComponents):
             tokens = self._sample(cond, null, row_tokens, scale, steps, generator, fixed_tokens, fixed_mask,
                                   guidance, callback)
             features = self._decode(tokens, row_frames) if output_type == "joints" else None
+        return self._output(tokens, features, row_frames, [p for p in prompts for _ in range(samples)], seed)
+
+    def _output(self, tokens: torch.Tensor, features: np.ndarray | None, row_frames: list[int],
+                row_prompts: list[str], seed: int) -> MDDOutput:
+        """The MDDOutput of sampled rows: joints from the decoded features (none for output_type "tokens")."""
         lengths = np.asarray(row_frames, dtype=np.int64)
-        row_prompts = [p for p in prompts for _ in range(samples)]
-        if features is None:
-            return MDDOutput(tokens=tokens.cpu(), features=None, joints=None, lengths=lengths, prompts=row_prompts,
-                             seed=seed, fps=self.fps)
-        joints = np.zeros(features.shape[:2] + (self.skeleton.num_joints, 3), dtype=np.float32)
-        for i, n in enumerate(row_frames):
-            joints[i, :n] = features_to_joints(features[i, :n], self.skeleton)
+        joints = None
+        if features is not None:
+            joints = np.zeros(features.shape[:2] + (self.skeleton.num_joints, 3), dtype=np.float32)
+            for i, n in enumerate(row_frames):
+                joints[i, :n] = features_to_joints(features[i, :n], self.skeleton)
         return MDDOutput(tokens=tokens.cpu(), features=features, joints=joints, lengths=lengths, prompts=row_prompts,
                          seed=seed, fps=self.fps)
 

@@ -28,7 +28,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from mdd_core import __version__
@@ -46,7 +45,6 @@ from mdd_core.pipeline import (
     frame_limits,
 )
 from mdd_core.pretrained import CONFIG_NAME, WEIGHTS_NAME
-from mdd_core.representation import features_to_joints
 from mdd_core.skeleton import get_skeleton
 from mdd_core.text.hsa import HSATextEncoder
 from mdd_core.validation import check_prompts, check_samples, check_scale, check_seed, check_steps
@@ -84,6 +82,7 @@ class PeerPipeline(TorchComponents):
     _lengths = MDDPipeline._lengths
     _check_prompt_tokens = MDDPipeline._check_prompt_tokens
     _decode = MDDPipeline._decode
+    _output = MDDPipeline._output
     set_progress_bar_config = MDDPipeline.set_progress_bar_config
 
     def __init__(self, vq_vae: VQVAE, text_encoder: HSATextEncoder, peer: ARTransformer | MaskedTransformer, *,
@@ -173,17 +172,8 @@ class PeerPipeline(TorchComponents):
             tokens = torch.where(valid, tokens, pad)
             features = self._decode(tokens.clamp(max=self.vq_vae.config.nb_code - 1), row_frames) \
                 if output_type == "joints" else None
-        out_lengths = np.asarray(row_frames, dtype=np.int64)
-        row_prompts = [p for p in prompts for _ in range(samples)]
         assert len(row_frames) == rows
-        if features is None:
-            return MDDOutput(tokens=tokens.cpu(), features=None, joints=None, lengths=out_lengths, prompts=row_prompts,
-                             seed=seed, fps=self.fps)
-        joints = np.zeros(features.shape[:2] + (self.skeleton.num_joints, 3), dtype=np.float32)
-        for i, n in enumerate(row_frames):
-            joints[i, :n] = features_to_joints(features[i, :n], self.skeleton)
-        return MDDOutput(tokens=tokens.cpu(), features=features, joints=joints, lengths=out_lengths,
-                         prompts=row_prompts, seed=seed, fps=self.fps)
+        return self._output(tokens, features, row_frames, [p for p in prompts for _ in range(samples)], seed)
 
     # -- disk -----------------------------------------------------------------------------------
 
