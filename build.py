@@ -213,11 +213,14 @@ def cmd_addon(args: list[str]) -> int:
         shutil.copytree(source, stage, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         (stage / "vendor" / "mdd_core").mkdir(parents=True)
         (stage / "vendor" / "mdd_core" / "export").mkdir()
-        # numpy only: the skeleton, the request types and their checks, the BVH writer; the model never runs here
+        # numpy only: the skeleton, the request types and their checks, the BVH writer, and the mocap package
+        # (its humanoid matcher and mapping files serve the bone map); the model never runs here
         for name in ("__init__.py", "skeleton.py", "errors.py", "validation.py", "request.py", "edit_plan.py",
                      "resources.py", "rotation.py", "io.py", "export/__init__.py", "export/joint_rotations.py",
                      "export/bvh.py"):
             shutil.copy2(ROOT / "mdd_core" / name, stage / "vendor" / "mdd_core" / name)
+        shutil.copytree(ROOT / "mdd_core" / "mocap", stage / "vendor" / "mdd_core" / "mocap",
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "fuzz.py", "check.py"))
         shutil.copytree(ROOT / "assets" / "skeleton", stage / "vendor" / "assets" / "skeleton")
         built = Path(tmp) / target.name
         run([sys.executable, str(tool), "build", "--source-dir", str(stage), "--output-filepath", str(built)])

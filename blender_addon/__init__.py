@@ -32,9 +32,9 @@ def _core_on_path() -> None:
 
 def _classes() -> list[type]:
     _core_on_path()
-    from . import operators, panel, properties
+    from . import bone_map_ops, operators, panel, properties
 
-    return [*properties.classes, *operators.classes, *panel.classes]
+    return [*properties.classes, *operators.classes, *bone_map_ops.classes, *panel.classes]
 
 
 def register() -> None:

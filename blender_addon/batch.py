@@ -18,10 +18,12 @@ several samples, each ``--export`` writes one file per sample, ``<stem>_<k><ext>
 success; 2 with one line on stderr for a bad input or a failed step, and then no file is
 written (each goes to a temporary name first and all are renamed at the end).
 
-``--target`` keys the user's character instead of a new SMPL-22 rig: a .fbx or .glb/.gltf read
-by Blender's importer at its defaults, or a .blend whose objects are appended. Its armature
+``--target`` keys the user's character instead of a new SMPL-22 rig: a .fbx, .glb/.gltf or .vrm read
+by Blender's importer at its defaults (a VRM's own humanoid table says which bone is which), or a .blend
+whose objects are appended. Its armature
 (the only one, or ``--armature NAME``) is retargeted as the panel does (``retarget.motion_keyer``:
-the best bone-name preset, foot lock unless ``--no-foot-lock``); the file's armature is checked
+the best bone-name preset or the names and hierarchy, with ``--mapping FILE``'s bones over them, foot lock
+unless ``--no-foot-lock``); the file's armature is checked
 before any generation. ``--replace`` removes the samples this add-on keyed on it earlier (a .blend
 from an earlier run), once the new ones are keyed.
 """
@@ -46,14 +48,15 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import export, posemath  # noqa: E402
+from .bone_names import read_mapping_file, vrm_mapping  # noqa: E402
 from .keying import replace_samples  # noqa: E402
-from .retarget import check_target, motion_keyer  # noqa: E402
+from .retarget import check_target, guess_mapping, motion_keyer  # noqa: E402
 from .rig import build_rig, is_smpl_rig  # noqa: E402
 
 __all__ = ["main", "run", "script_args", "request_of", "generate_joints", "import_character", "pick_armature",
            "CHARACTER_FORMATS"]  # fmt: skip
 
-CHARACTER_FORMATS = {".fbx": "FBX", ".glb": "glTF", ".gltf": "glTF", ".blend": "blend"}
+CHARACTER_FORMATS = {".fbx": "FBX", ".glb": "glTF", ".gltf": "glTF", ".vrm": "glTF", ".blend": "blend"}
 
 GENERATION_FLAGS = ("model", "length", "frames", "scale", "steps", "worker_python")  # besides --samples, --seed
 
@@ -92,8 +95,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--proxy-mesh", action="store_true",
                    help="give the new SMPL-22 rig a skinned mannequin body; FBX and USD exports carry it")  # fmt: skip
     p.add_argument("--target", type=Path,
-                   help="key this character (.fbx, .glb, .gltf or .blend) instead of a new SMPL-22 rig")  # fmt: skip
+                   help="key this character (.fbx .glb .gltf .vrm .blend) instead of a new SMPL-22 rig")  # fmt: skip
     p.add_argument("--armature", help="the --target file's armature object to key (needed when it has several)")
+    p.add_argument("--mapping", type=Path,
+                   help="--target: bone map file (the panel's Save Bone Map JSON, or lines 'SMPL_joint bone'); "
+                        "joints it leaves out are found as the panel's Auto finds them")  # fmt: skip
     p.add_argument("--no-foot-lock", action="store_true", help="--target: do not pin the feet in contact")
     p.add_argument("--replace", action="store_true",
                    help="--target: remove the samples this add-on keyed on it before (default: add beside them)")
@@ -167,17 +173,36 @@ def pick_armature(objects: Sequence[bpy.types.Object], name: str | None, path: P
     return arms[0]
 
 
-def _target_armature(args: argparse.Namespace) -> bpy.types.Object:
-    """``--target``'s armature in a fresh empty scene, checked to be keyable (before any generation)."""
+def _target_armature(args: argparse.Namespace) -> tuple[bpy.types.Object, dict[str, str] | None]:
+    """(``--target``'s armature in a fresh empty scene, the bone map ``--mapping`` makes, or None: the guessed one),
+    checked to be keyable (before any generation)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     obj = pick_armature(import_character(args.target), args.armature, args.target)
+    bone_map = None
+    if args.target.suffix.lower() in (".vrm", ".glb"):  # a VRM names its humanoid bones itself
+        try:
+            table = vrm_mapping(args.target)
+        except ValueError:
+            table = {}  # a plain glTF: the names are guessed
+        table = {j: b for j, b in table.items() if b in obj.data.bones}
+        bone_map = {**guess_mapping(obj)[1], **table} if table else None
+    if args.mapping is not None:
+        try:
+            from_file = read_mapping_file(args.mapping)
+        except ValueError as err:
+            raise ValueError(f"--mapping {err}") from None
+        absent = [b for b in from_file.values() if b not in obj.data.bones]
+        if absent:
+            raise ValueError(f"--mapping {args.mapping}: armature {obj.name!r} has no bone "
+                             f"{', '.join(map(repr, absent))}")  # fmt: skip
+        bone_map = {**(bone_map or guess_mapping(obj)[1]), **from_file}
     try:
-        kind = check_target(obj)
+        kind = check_target(obj, bone_map)
     except ValueError as err:
         raise ValueError(f"--target {args.target}: armature {obj.name!r}: {err}") from None
     if args.exact_joints and kind != "SMPL22":
         raise ValueError(f"--exact-joints: only for SMPL-22 rigs; {obj.name!r} is retargeted ({kind} bone names)")
-    return obj
+    return obj, bone_map
 
 
 def request_of(args: argparse.Namespace):  # noqa: ANN201 - a mdd_core.request.GenerationRequest
@@ -204,8 +229,7 @@ def generate_joints(args: argparse.Namespace):  # noqa: ANN201 - a worker_client
     the foot lock of a retarget (``--target``) uses."""
     from .generate import find_generate_fn
 
-    fn = find_generate_fn(str(args.model) if args.model else "", args.device, worker_python=args.worker_python,
-                          in_process=False if args.worker_python else None)  # fmt: skip
+    fn = find_generate_fn(str(args.model) if args.model else "", args.device, worker_python=args.worker_python)
     return fn(request_of(args), _progress)
 
 
@@ -223,7 +247,8 @@ def _check_args(args: argparse.Namespace) -> None:
             raise FileNotFoundError(f"--export {path}: folder {path.parent} does not exist")
     if args.target is None:
         given = [flag for flag, on in (("--armature", args.armature is not None), ("--replace", args.replace),
-                                       ("--no-foot-lock", args.no_foot_lock)) if on]  # fmt: skip
+                                       ("--no-foot-lock", args.no_foot_lock), ("--mapping", args.mapping is not None))
+                 if on]  # fmt: skip
         if given:
             raise ValueError(f"{', '.join(given)}: only with --target (a new SMPL-22 rig has no other armature)")
     elif args.template_rig or args.proxy_mesh:
@@ -249,7 +274,7 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
     files; returns the files written. On any error none of them is written."""
     report = report or (lambda level, msg: print(msg))
     _check_args(args)
-    target = _target_armature(args) if args.target is not None else None
+    target, bone_map = _target_armature(args) if args.target is not None else (None, None)
     contacts = None  # imported joints: the foot lock finds the contacts in the motion
     if args.prompt is not None:
         joints, contacts = generate_joints(args)
@@ -266,7 +291,7 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
         if args.save_joints:
             np.save(_staged(args.save_joints, staged), joints.astype(np.float32))
         if args.out or args.export:
-            _key_and_write(args, target, joints, name, staged, report, contacts=contacts)
+            _key_and_write(args, target, joints, name, staged, report, contacts=contacts, bone_map=bone_map)
         for tmp, path in staged:
             os.replace(tmp, path)
     finally:
@@ -278,15 +303,17 @@ def run(args: argparse.Namespace, report: object = None) -> list[Path]:
 
 
 def _key_and_write(args: argparse.Namespace, obj: bpy.types.Object | None, joints: np.ndarray, name: str,
-                   staged: list[tuple[Path, Path]], report, *, contacts: np.ndarray | None = None) -> None:  # fmt: skip
+                   staged: list[tuple[Path, Path]], report, *, contacts: np.ndarray | None = None,
+                   bone_map: dict[str, str] | None = None) -> None:  # fmt: skip
     """Key ``joints`` onto ``obj`` (None: a new SMPL-22 rig fitted to them), export, save the scene (staged);
-    ``contacts``, the model's, for the foot lock of a retarget."""
+    ``contacts``, the model's, for the foot lock of a retarget; ``bone_map`` (None: the guessed one) its bones."""
     if obj is None:
         bpy.ops.wm.read_factory_settings(use_empty=True)
         rest = None if args.template_rig else posemath.fit_rest_joints(joints)
         obj = build_rig(bpy.context.scene, rest, name="SMPL22", proxy_mesh=args.proxy_mesh)
     scene = bpy.context.scene
-    keyer = motion_keyer(foot_lock=not args.no_foot_lock, exact_joints=args.exact_joints)
+    keyer = motion_keyer(mapping=bone_map, foot_lock=not args.no_foot_lock,
+                         exact_joints=args.exact_joints)  # fmt: skip
     keyed = keyer(obj, joints, name=name, scene=scene, in_place=args.in_place, report=report, contacts=contacts)
     if args.replace:
         removed = replace_samples(keyed)

@@ -1,9 +1,9 @@
 """Export an animated armature: FBX and USD with Blender's exporters (BLENDER.md §7), BVH as the CLI writes it.
 
-A rig's proxy body (``rig.proxy_meshes``) goes into FBX and USD files with it, skinned; other meshes do
-not. Each export writes to a temporary file next to the target and renames it, so a failed
-export leaves no half-written file. The selection, active object, frame range, current
-frame and active sample are restored afterwards.
+The meshes the armature deforms (a rig's proxy body, ``rig.proxy_meshes``, or a user's character's own skin)
+go into FBX and USD files with it, skinned; other meshes do not. Each export writes to a temporary file next
+to the target and renames it, so a failed export leaves no half-written file. The selection, active object,
+frame range, current frame and active sample are restored afterwards.
 """
 
 from __future__ import annotations
@@ -76,9 +76,12 @@ def _exporting(obj: bpy.types.Object, scene: bpy.types.Scene, frames: tuple[int,
 
 
 def _bodies(obj: bpy.types.Object) -> list[bpy.types.Object]:
-    """The proxy body meshes of ``obj`` (``rig.build_rig(..., proxy_mesh=True)``) in the view layer."""
-    names = bpy.context.view_layer.objects.keys()
-    return [m for m in proxy_meshes(obj) if m.name in names]
+    """The meshes ``obj`` deforms, in the view layer: its proxy body (``rig.build_rig(..., proxy_mesh=True)``) or
+    a user's character's own skin (any mesh with an Armature modifier on ``obj``)."""
+    layer = bpy.context.view_layer.objects
+    skinned = [m for m in layer if m.type == "MESH"
+               and any(mod.type == "ARMATURE" and mod.object == obj for mod in m.modifiers)]  # fmt: skip
+    return list(dict.fromkeys([m for m in proxy_meshes(obj) if m.name in layer.keys()] + skinned))
 
 
 def smpl_bones(obj: bpy.types.Object) -> list[str]:

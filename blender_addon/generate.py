@@ -167,10 +167,14 @@ def _in_process_fn(model_dir: str, device: str) -> GenerateFn:
 
 def find_generate_fn(model_dir: str, device: str, *, worker_python: str = "",
                      in_process: bool | None = None) -> GenerateFn:  # fmt: skip
-    """The blocking ``generate_fn(request, callback) -> Generated``: in process when possible (``in_process=None``
-    decides), else through the worker. Raises ModelUnavailableError when neither can run."""
+    """The blocking ``generate_fn(request, callback) -> Generated``: through the worker when a ``worker_python`` is
+    configured (the user chose it: a bad path is an error, not ignored), else in process when possible
+    (``in_process=None`` decides), else through a worker on this Python. Raises ModelUnavailableError when
+    neither can run."""
     if in_process is None:
-        in_process = in_process_available()
+        in_process = not worker_python and in_process_available()
+    if worker_python:
+        resolve_worker_python(worker_python)  # a missing file fails here, before anything is built
     if in_process:
         return _in_process_fn(model_dir, device)
 

@@ -27,12 +27,12 @@ from .generate import (
 )
 from .keying import JOINTS_PROP, activate_sample, first_frame, source_joints
 from .properties import addon_name, bone_mapping, edit_range, extend_frames, length_frames, timeline_segments
-from .retarget import guess_mapping, motion_keyer
+from .retarget import motion_keyer
 from .rig import build_rig, is_smpl_rig, remove_rig
 
 __all__ = ["MDD_OT_generate", "MDD_OT_cancel_generate", "key_generated", "settings_request", "MDD_OT_edit",
            "edit_request", "shown_sample", "MDD_OT_create_rig",
-           "MDD_OT_import_joints", "MDD_OT_export_motion", "MDD_OT_activate_sample", "MDD_OT_fill_bone_map",
+           "MDD_OT_import_joints", "MDD_OT_export_motion", "MDD_OT_activate_sample",
            "MDD_OT_segment_add", "MDD_OT_segment_remove", "MDD_OT_segment_move", "MDD_OT_render_preview",
            "render_preview", "PREVIEW_IMAGE", "classes"]  # fmt: skip
 
@@ -358,33 +358,6 @@ class MDD_OT_activate_sample(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class MDD_OT_fill_bone_map(bpy.types.Operator):
-    """Fill the bone map from the target's bone names (Mixamo, Rigify); edit the rows afterwards"""
-
-    bl_idname = "mdd.fill_bone_map"
-    bl_label = "Fill Bone Map"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        t = context.scene.mdd.target
-        return t is not None and t.type == "ARMATURE"
-
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        s = context.scene.mdd
-        preset, found = guess_mapping(s.target, s.preset)
-        s.bone_map.clear()
-        for joint in posemath.JOINT_NAMES:
-            row = s.bone_map.add()
-            row.joint, row.bone = joint, found.get(joint, "")
-        missing = [j for j in posemath.JOINT_NAMES if j not in found]
-        if missing:
-            self.report({"WARNING"}, f"{preset}: no bone found for {', '.join(missing)}; fill them in")
-        else:
-            self.report({"INFO"}, f"{preset}: all 22 joints mapped")
-        return {"FINISHED"}
-
-
 class MDD_OT_segment_add(bpy.types.Operator):
     """Add a timeline segment after the selected one (a copy of it; the first one takes the prompt)"""
 
@@ -552,5 +525,5 @@ class MDD_OT_render_preview(bpy.types.Operator):
 
 
 classes = (MDD_OT_generate, MDD_OT_edit, MDD_OT_cancel_generate, MDD_OT_create_rig, MDD_OT_import_joints,
-           MDD_OT_export_motion, MDD_OT_activate_sample, MDD_OT_fill_bone_map, MDD_OT_segment_add,
+           MDD_OT_export_motion, MDD_OT_activate_sample, MDD_OT_segment_add,
            MDD_OT_segment_remove, MDD_OT_segment_move, MDD_OT_render_preview)  # fmt: skip

@@ -117,6 +117,8 @@ class MDD_PT_main(bpy.types.Panel):
             row = box.row(align=True)
             row.prop(s, "preset", text="")
             row.operator("mdd.fill_bone_map", text="Fill")
+            row.operator("mdd.load_bone_map", text="", icon="FILE_FOLDER")
+            row.operator("mdd.save_bone_map", text="", icon="FILE_TICK")
             box.prop(s, "foot_lock")
             for item in s.bone_map:
                 box.prop_search(item, "bone", s.target.data, "bones", text=item.joint)

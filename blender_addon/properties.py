@@ -15,6 +15,7 @@ from bpy.props import (
 
 from mdd_core.request import DEFAULT_OVERLAP_TOKENS, MAX_TIMELINE_SECONDS
 
+from .bone_names import PRESET_ITEMS
 from .keying import FPS
 from .python_check import cached_status
 
@@ -117,11 +118,7 @@ class MDD_PG_settings(bpy.types.PropertyGroup):
                                          "Import Joints) a skinned mannequin body")  # fmt: skip
     preset: EnumProperty(
         name="Bone names", description="Which names to look for when filling the bone map",
-        items=(("AUTO", "Auto", "The preset matching most bones"), ("MIXAMO", "Mixamo", "mixamorig:Hips, ..."),
-               ("RIGIFY", "Rigify", "Rigify metarig names: spine, thigh.L, ..."),
-               ("UNREAL", "Unreal", "Unreal mannequin names: pelvis, spine_01, thigh_l (or thigh.l), ..."),
-               ("RIGIFY_RIG", "Rigify rig", "A generated Rigify rig: keys on its FK controls, switches set to FK")),
-        default="AUTO",
+        items=PRESET_ITEMS, default="AUTO",
     )  # fmt: skip
     bone_map: CollectionProperty(
         type=MDD_PG_bone_pair, name="Bone map", description="SMPL joint -> target bone, for non-SMPL armatures"

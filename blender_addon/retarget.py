@@ -1,6 +1,6 @@
 """Retarget SMPL-22 joint motion onto a user's armature through a bone mapping.
 
-The mapping (SMPL joint -> bone) comes from a preset (Mixamo, Rigify metarig names) or
+The mapping (SMPL joint -> bone) comes from ``bone_names`` (presets, names and hierarchy, a file) or
 the user; ``retarget_math.check_mapping`` names whatever is missing. The target keeps
 its proportions: rotations follow the motion, the root path is scaled by leg length, the
 motion is placed upright in world space whatever the object's transform (``placement``), and
@@ -17,6 +17,7 @@ from collections.abc import Callable, Mapping
 import bpy
 import numpy as np
 
+from . import bone_names as bn
 from . import control_rig as cr
 from . import placement
 from . import posemath as pm
@@ -29,15 +30,20 @@ __all__ = ["guess_mapping", "mapped_rest_pose", "retarget_motion", "motion_keyer
 
 
 def guess_mapping(obj: bpy.types.Object, preset: str = "AUTO") -> tuple[str, dict[str, str]]:
-    """(preset, SMPL joint -> bone) found among ``obj``'s bones; joints without a match are left out."""
+    """(preset, SMPL joint -> bone) found among ``obj``'s bones (``bone_names.guess_mapping``: the name presets,
+    then the names and hierarchy); joints without a match are left out."""
     if obj is None or obj.type != "ARMATURE":
         raise ValueError(f"object {getattr(obj, 'name', obj)!r}: not an armature")
-    names = obj.data.bones.keys()
+    bones = obj.data.bones
+    names = bones.keys()
     if preset in ("AUTO", "RIGIFY_RIG") and cr.is_rigify_rig(names):
         return "RIGIFY_RIG", dict(cr.RIGIFY_DEFORM)  # keys go on its FK controls (``control_rig``)
     if preset == "RIGIFY_RIG":
         return preset, {j: b for j, b in cr.RIGIFY_DEFORM.items() if b in names}
-    return rm.match_preset(names, preset)
+    index = {name: k for k, name in enumerate(names)}
+    parents = [index[b.parent.name] if b.parent else -1 for b in bones]
+    heads = np.array([b.head_local for b in bones], dtype=float).reshape(-1, 3)
+    return bn.guess_mapping(names, parents, heads, preset)
 
 
 def _is_control_rig(obj: bpy.types.Object, mapping: Mapping[str, str]) -> bool:

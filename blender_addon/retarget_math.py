@@ -8,95 +8,28 @@ touching joint (ankle, then toe) is held still, the foot catches up during the s
 leg is re-solved with two-bone IK, so the longer or shorter legs do not slide. The result is
 joint positions in the target's proportions, keyed by the same solver as the SMPL rig.
 
-Bone-name presets map SMPL joints to Mixamo, Rigify (metarig) and Unreal-mannequin bones.
+Which bone is which joint is ``bone_names``' job.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
 from . import posemath as pm
 
 __all__ = [
-    "PRESETS", "match_preset", "check_mapping", "leg_length", "to_target_proportions", "foot_contacts",
+    "check_mapping", "leg_length", "to_target_proportions", "foot_contacts",
     "contacts_from_features", "grounded", "lock_feet", "retarget_positions", "onto_floor",
 ]  # fmt: skip
 
-_MIXAMO = (
-    "Hips", "LeftUpLeg", "RightUpLeg", "Spine", "LeftLeg", "RightLeg", "Spine1", "LeftFoot", "RightFoot", "Spine2",
-    "LeftToeBase", "RightToeBase", "Neck", "LeftShoulder", "RightShoulder", "Head", "LeftArm", "RightArm",
-    "LeftForeArm", "RightForeArm", "LeftHand", "RightHand",
-)  # fmt: skip
-_RIGIFY = (
-    "spine", "thigh.L", "thigh.R", "spine.001", "shin.L", "shin.R", "spine.002", "foot.L", "foot.R", "spine.003",
-    "toe.L", "toe.R", "spine.004", "shoulder.L", "shoulder.R", "spine.006", "upper_arm.L", "upper_arm.R",
-    "forearm.L", "forearm.R", "hand.L", "hand.R",
-)  # fmt: skip
-# Unreal Engine 4 mannequin names (also Quaternius' and MPFB's game-engine rigs); sides also as ".l", "_L", ".L".
-_UNREAL = (
-    "pelvis", "thigh_l", "thigh_r", "spine_01", "calf_l", "calf_r", "spine_02", "foot_l", "foot_r", "spine_03",
-    "ball_l", "ball_r", "neck_01", "clavicle_l", "clavicle_r", "head", "upperarm_l", "upperarm_r", "lowerarm_l",
-    "lowerarm_r", "hand_l", "hand_r",
-)  # fmt: skip
-PRESETS: dict[str, dict[str, str]] = {
-    "MIXAMO": dict(zip(pm.JOINT_NAMES, _MIXAMO, strict=True)),
-    "RIGIFY": dict(zip(pm.JOINT_NAMES, _RIGIFY, strict=True)),
-    "UNREAL": dict(zip(pm.JOINT_NAMES, _UNREAL, strict=True)),
-}
 # HumanML3D's contact test (REFERENCE §59): squared displacement per frame below 0.002 m², i.e. slower than
 # sqrt(0.002) m per frame = 0.89 m/s at 20 fps. Slower thresholds (0.25 m/s) miss the feet that skate
 # (GMD counts > 0.5 m/s), and pinning them is what the lock is for (benchmarks/foot_lock.py).
 CONTACT_SPEED_M_S = float(np.sqrt(0.002) * 20.0)
 CONTACT_HEIGHT_M = 0.05
 _LEGS = ((pm.L_HIP, pm.L_KNEE, pm.L_ANKLE, pm.L_FOOT), (pm.R_HIP, pm.R_KNEE, pm.R_ANKLE, pm.R_FOOT))
-
-
-def match_preset(bone_names: Iterable[str], preset: str = "AUTO") -> tuple[str, dict[str, str]]:
-    """(preset name, SMPL joint -> bone) for an armature's bones; Mixamo bones may carry any prefix.
-
-    ``preset='AUTO'`` tries every preset and keeps the one matching most bones. Joints
-    without a match are left out (``check_mapping`` names them).
-    """
-    names = set(bone_names)
-    tried = PRESETS if preset == "AUTO" else {preset: PRESETS[preset]} if preset in PRESETS else None
-    if tried is None:
-        raise ValueError(f"preset: {preset!r} is not one of AUTO, {', '.join(PRESETS)}")
-    best: tuple[str, dict[str, str]] = ("NONE", {})
-    for key, table in tried.items():
-        prefixes = {""}
-        if key == "MIXAMO":  # "mixamorig:Hips", "mixamorig1:Hips", "Armature_Hips" ...
-            prefixes |= {n[: -len("Hips")] for n in names if n.endswith("Hips")}
-        tables = [table]
-        if key == "UNREAL":
-            tables += [{j: _unreal_side(b, side) for j, b in table.items()} for side in (".l", "_L", ".L")]
-        for prefix in prefixes:
-            for names_of in tables:
-                found = {j: prefix + b for j, b in names_of.items() if prefix + b in names}
-                if key == "RIGIFY" and "head" not in found:
-                    found.update(_rigify_short_neck(names))
-                if len(found) > len(best[1]):
-                    best = (key, found)
-    return best
-
-
-def _unreal_side(bone: str, side: str) -> str:
-    """``thigh_l`` with the side written as ``side`` (".l", "_L", ".L"): ``thigh.l``; unsided names unchanged."""
-    if bone[-2:] in ("_l", "_r"):
-        letter = bone[-1] if side[1].islower() else bone[-1].upper()
-        return bone[:-2] + side[0] + letter
-    return bone
-
-
-def _rigify_short_neck(names: set[str]) -> dict[str, str]:
-    """A metarig with a one-bone neck ends its spine at spine.005 (no spine.006): that last bone is the head.
-
-    So it is in an orange-juice-games male base mesh (CC0, tests/data/characters): spine.004 neck, spine.005 head.
-    """
-    chain = [f"spine.{i:03d}" for i in range(1, 10)]
-    last = max((i for i, b in enumerate(chain) if b in names), default=-1)
-    return {"head": chain[last]} if last == 4 and "spine.004" in names else {}
 
 
 def check_mapping(mapping: Mapping[str, str], parents: Mapping[str, str | None]) -> None:

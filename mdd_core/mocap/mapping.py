@@ -9,7 +9,8 @@ result, or gives all 22 when nothing else maps the rig. Mapping files::
     pelvis          Hips
     spine3          Chest3  Neck  0.5
 
-or JSON ``{"pelvis": "Hips", "spine3": ["Chest3", "Neck", 0.5]}``.
+or JSON ``{"pelvis": "Hips", "spine3": ["Chest3", "Neck", 0.5]}``, or the Blender add-on's saved bone map
+(``{"format": "mdd-bone-map", "mapping": {...}}``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from mdd_core.mocap.humanoid import HumanoidMatch, match_humanoid
 from mdd_core.mocap.rigs import PRESETS, Point, RigPreset, UnknownRigError, detect_rig, get_rig
 from mdd_core.skeleton import SMPL22_JOINT_NAMES
 
+BONE_MAP_FORMAT = "mdd-bone-map"  # {"format": ..., "mapping": {joint: bone}}, as the add-on saves it
 FIX_HINT = "pass --rig PRESET or --mapping FILE (lines 'SMPL_joint source_joint')"
 
 
@@ -42,6 +44,8 @@ def read_mapping(path: str | Path) -> dict[str, Point]:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise MotionFormatError(str(path), f"not JSON: {exc.msg}", exc.lineno) from None
+        if isinstance(data, dict) and data.get("format") == BONE_MAP_FORMAT:  # the Blender add-on's saved map
+            data = data.get("mapping")
         if not isinstance(data, dict):
             raise MotionFormatError(str(path), "expected a JSON object {SMPL joint: source joint}")
         entries = [(None, str(k), v if isinstance(v, list) else [v]) for k, v in data.items()]

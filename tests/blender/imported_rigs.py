@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from blender_addon import bone_names as bn
 from blender_addon import posemath as pm
-from blender_addon import retarget_math as rm
 
 
 def _objects_added(before: set[str]):
@@ -81,7 +81,7 @@ def mixamo_fbx(folder: Path, rest_y: np.ndarray, prefix: str = "mixamorig:"):
     """A Mixamo-convention character through Blender's FBX exporter and importer (defaults)."""
     import bpy
 
-    names = {j: prefix + b for j, b in rm.PRESETS["MIXAMO"].items()}
+    names = {j: prefix + b for j, b in bn.PRESETS["MIXAMO"].items()}
     heads = np.asarray(rest_y, dtype=np.float64) * 100.0  # Maya: Y up, centimetres, in the armature's space
     obj = _armature("Armature", names, heads, _tails(heads))
     obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
@@ -101,7 +101,7 @@ def gltf_rig(folder: Path, rest_y: np.ndarray, yaw_deg: float = 50.0):
     """A plain-named armature with a quaternion rotation, through Blender's glTF exporter and importer."""
     import bpy
 
-    names = dict(rm.PRESETS["MIXAMO"])
+    names = dict(bn.PRESETS["MIXAMO"])
     heads = pm.to_blender(rest_y)
     obj = _armature("Character", names, heads, _tails(heads))
     obj.rotation_mode = "QUATERNION"
@@ -123,7 +123,7 @@ def parented_rig(rest_y: np.ndarray):
     """A Mixamo-named rig (no prefix) under an empty rotated 30° about Z and scaled 2x, itself 0.5x."""
     import bpy
 
-    names = dict(rm.PRESETS["MIXAMO"])
+    names = dict(bn.PRESETS["MIXAMO"])
     heads = pm.to_blender(rest_y)
     obj = _armature("Rig", names, heads, _tails(heads))
     empty = bpy.data.objects.new("Root", None)

@@ -145,10 +145,10 @@ def rig_without(drop: tuple[str, ...]):
     import imported_rigs as ir
     from addon_helpers import target_rest_y
 
+    from blender_addon import bone_names as bn
     from blender_addon import posemath as pm
-    from blender_addon import retarget_math as rm
 
-    names = dict(rm.PRESETS["MIXAMO"])
+    names = dict(bn.PRESETS["MIXAMO"])
     heads = pm.to_blender(target_rest_y(np.ones(22)))
     tails = ir._tails(heads)
     arm = bpy.data.armatures.new("Sparse")

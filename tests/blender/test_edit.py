@@ -27,8 +27,8 @@ from addon_helpers import (  # noqa: E402
 )
 
 from blender_addon import generate, keying, modal, operators  # noqa: E402
+from blender_addon.bone_names import PRESETS  # noqa: E402
 from blender_addon.keying import JOINTS_PROP, source_joints  # noqa: E402
-from blender_addon.retarget_math import PRESETS  # noqa: E402
 
 ROOT = str(Path(__file__).resolve().parents[2])
 PROMPT, EDIT = "a person walks forward", "a person jumps"

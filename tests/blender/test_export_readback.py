@@ -61,3 +61,29 @@ def test_user_rig_exports_its_own_motion_as_bvh(bpy_scene, tmp_path):
     path = export.export_motion(obj, tmp_path / "walk.bvh")
     imp = _import(bpy.ops.import_anim.bvh, path)
     assert np.linalg.norm(evaluated_joints(imp, frames) / 100.0 - want, axis=-1).max() < 1e-4
+
+
+def test_user_rig_fbx_carries_its_own_skinned_mesh(bpy_scene, tmp_path):
+    """A user's character exported as FBX holds its own skin, bound to the armature and posed as it was in the
+    scene, read back by Blender's importer at its defaults; a mesh the rig does not deform stays out."""
+    from body_measures import evaluated_vertices
+
+    obj = ir.mixamo_fbx(tmp_path, target_rest_y(np.linspace(0.9, 1.2, 22)))
+    (skin,) = [o for o in bpy.data.objects if o.type == "MESH"]
+    bpy.ops.mesh.primitive_cube_add(size=0.1)  # a prop beside the character, not deformed by it
+    retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="walk", foot_lock=False)
+    frames = (1, 60)
+    want = {}
+    for f in frames:
+        bpy_scene.frame_set(f)
+        want[f] = evaluated_vertices(skin)
+    path = export.export_motion(obj, tmp_path / "walk.fbx")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    imp = _import(bpy.ops.import_scene.fbx, path)
+    (mesh,) = [o for o in bpy.data.objects if o.type == "MESH"]
+    assert [m.object for m in mesh.modifiers if m.type == "ARMATURE"] == [imp]
+    for f in frames:
+        bpy.context.scene.frame_set(f)
+        d = np.linalg.norm(evaluated_vertices(mesh)[:, None] - want[f][None], axis=2).min(axis=1)
+        assert d.max() < 1e-3
+    assert np.abs(want[60] - want[1]).max() > 0.1  # the skin moved between the two frames

@@ -93,7 +93,7 @@ def test_generation_failures_leave_the_scene_as_it_was(bpy_scene):
 def test_import_joints_retargets_onto_a_mixamo_rig_through_the_panel_settings(registered, tmp_path):
     from addon_helpers import build_target_armature, target_rest_y
 
-    from blender_addon.retarget_math import PRESETS
+    from blender_addon.bone_names import PRESETS
 
     rig_obj = build_target_armature({j: "mixamorig:" + b for j, b in PRESETS["MIXAMO"].items()},
                                     target_rest_y(np.full(22, 1.1)), units=100.0)  # fmt: skip

@@ -131,6 +131,19 @@ def test_failures_report_one_error_and_leave_the_scene_exactly_as_it_was(addon, 
     assert rec.reports[0][0] == "ERROR" and scene_snapshot(addon) == before
 
 
+def test_a_bad_worker_python_is_an_error_even_when_the_model_runs_here(addon, tmp_path):
+    """The user chose a Worker Python: a wrong path is said in one line on both paths (blocking, where the model
+    could run in this process, and the panel's worker job), not silently replaced by this Python."""
+    bpy.context.preferences.addons["blender_addon"].preferences.worker_python = str(tmp_path / "no_python")
+    _animated_target(addon)
+    before = scene_snapshot(addon)
+    with pytest.raises(RuntimeError, match=r"^Worker Python '.*no_python': no such file; set it in the add-on's"):
+        bpy.ops.mdd.generate()
+    with pytest.raises(generate.ModelUnavailableError, match=r"Worker Python '.*no_python': no such file"):
+        generate.start_job(_request(), "", "CPU", str(tmp_path / "no_python"))
+    assert scene_snapshot(addon) == before
+
+
 def test_blender_progress_drives_the_window_managers_calls_headless(addon):
     """Timer, progress bar and status text: the same calls as in the UI (no-ops in background mode)."""
     progress = modal.BlenderProgress(bpy.context)

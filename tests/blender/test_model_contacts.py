@@ -12,6 +12,7 @@ pytestmark = pytest.mark.blender
 from addon_helpers import Recorder, build_target_armature, drive_modal, fixture_motion, target_rest_y  # noqa: E402
 
 from blender_addon import batch, generate, retarget, worker_client  # noqa: E402
+from blender_addon import bone_names as bn  # noqa: E402
 from blender_addon import retarget_math as rm  # noqa: E402
 
 PROMPT, EDIT = "a person walks forward", "a person jumps"
@@ -49,13 +50,13 @@ def _expected(tiny_model, request, cut):
 
 
 def _mixamo(scale: float = 1.2):
-    return build_target_armature({j: "mixamorig:" + b for j, b in rm.PRESETS["MIXAMO"].items()},
+    return build_target_armature({j: "mixamorig:" + b for j, b in bn.PRESETS["MIXAMO"].items()},
                                  target_rest_y(np.full(22, scale)), units=100.0)  # fmt: skip
 
 
 def evaluated_joints(obj, frames) -> np.ndarray:
     """Heads (T, 22, 3) of the Mixamo bones in the evaluated pose, armature space."""
-    bones = ["mixamorig:" + rm.PRESETS["MIXAMO"][j] for j in rm.pm.JOINT_NAMES]
+    bones = ["mixamorig:" + bn.PRESETS["MIXAMO"][j] for j in rm.pm.JOINT_NAMES]
     out = []
     for f in frames:
         bpy.context.scene.frame_set(int(f))

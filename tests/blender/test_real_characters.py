@@ -102,9 +102,9 @@ def test_unreal_preset_on_a_full_mannequin_skeleton(bpy_scene, tmp_path, side):
     with the motion's proportions, reproduces its joints."""
     from addon_helpers import target_rest_y
 
-    from blender_addon import retarget_math as rm
+    from blender_addon import bone_names as bn
 
-    names = {j: rm._unreal_side(b, side) for j, b in rm.PRESETS["UNREAL"].items()}
+    names = bn._unreal(side)
     heads = pm.to_blender(target_rest_y(np.ones(22)))
     obj = ir._armature("Mannequin", names, heads, ir._tails(heads))
     preset, m = _retarget(obj, "01_walk_turn")
@@ -163,10 +163,10 @@ def test_stale_pose_scale_is_reset_and_the_pose_exact(bpy_scene):
     """Without any character file: a pose scale left on a mapped bone is reset by the keying (exact joints)."""
     from addon_helpers import target_rest_y
 
-    from blender_addon import retarget_math as rm
+    from blender_addon import bone_names as bn
 
     heads = pm.to_blender(target_rest_y(np.ones(22)))
-    obj = ir._armature("Rig", dict(rm.PRESETS["MIXAMO"]), heads, ir._tails(heads))
+    obj = ir._armature("Rig", dict(bn.PRESETS["MIXAMO"]), heads, ir._tails(heads))
     obj.pose.bones["LeftUpLeg"].scale = (1.0, 1.05, 1.0)
     _, m = _retarget(obj, "01_walk_turn")
     assert tuple(obj.pose.bones["LeftUpLeg"].scale) == (1.0, 1.0, 1.0)
@@ -195,11 +195,11 @@ def test_reset_pose_scale_is_put_back_when_keying_fails(bpy_scene, monkeypatch):
     """The stale-scale reset is undone with everything else when the keying fails midway."""
     from addon_helpers import target_rest_y
 
+    from blender_addon import bone_names as bn
     from blender_addon import keying
-    from blender_addon import retarget_math as rm
 
     heads = pm.to_blender(target_rest_y(np.ones(22)))
-    obj = ir._armature("Rig", dict(rm.PRESETS["MIXAMO"]), heads, ir._tails(heads))
+    obj = ir._armature("Rig", dict(bn.PRESETS["MIXAMO"]), heads, ir._tails(heads))
     obj.pose.bones["LeftUpLeg"].scale = (1.0, 1.05, 1.0)
 
     def failing_fill(*args):

@@ -13,7 +13,8 @@ pytestmark = pytest.mark.blender
 NAMES = (
     "MDD_PG_bone_pair", "MDD_PG_settings", "MDD_AddonPreferences", "MDD_OT_generate", "MDD_OT_edit",
     "MDD_OT_cancel_generate", "MDD_OT_create_rig", "MDD_OT_import_joints", "MDD_OT_export_motion",
-    "MDD_OT_activate_sample", "MDD_OT_fill_bone_map", "MDD_PT_main", "MDD_PG_segment", "MDD_UL_segments",
+    "MDD_OT_activate_sample", "MDD_OT_fill_bone_map", "MDD_OT_save_bone_map", "MDD_OT_load_bone_map",
+    "MDD_PT_main", "MDD_PG_segment", "MDD_UL_segments",
     "MDD_OT_segment_add", "MDD_OT_segment_remove", "MDD_OT_segment_move", "MDD_OT_render_preview",
 )  # fmt: skip
 

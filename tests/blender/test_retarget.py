@@ -12,6 +12,7 @@ from addon_helpers import build_target_armature as _build  # noqa: E402
 from addon_helpers import fixture_motion, target_rest_y  # noqa: E402
 from imported_rigs import evaluated_heads  # noqa: E402
 
+from blender_addon import bone_names as bn  # noqa: E402
 from blender_addon import keying, retarget  # noqa: E402
 from blender_addon import posemath as pm  # noqa: E402
 from blender_addon import retarget_math as rm  # noqa: E402
@@ -23,7 +24,7 @@ def _world(obj, bone_names, frames):
 
 
 def _mixamo_names(prefix="mixamorig:"):
-    return {j: prefix + b for j, b in rm.PRESETS["MIXAMO"].items()}
+    return {j: prefix + b for j, b in bn.PRESETS["MIXAMO"].items()}
 
 
 def _unit(v):
@@ -65,7 +66,7 @@ def test_foot_lock_pins_ankles_in_contact(bpy_scene):
     obj = _build(_mixamo_names(""), rest_y, extra=False)
     contacts = rm.foot_contacts(joints)
     assert 0.2 < contacts.mean() < 0.9
-    names = [rm.PRESETS["MIXAMO"][j] for j in pm.JOINT_NAMES]
+    names = [bn.PRESETS["MIXAMO"][j] for j in pm.JOINT_NAMES]
     spreads = {}
     for lock in (False, True):
         retarget.retarget_motion(obj, joints, name=f"walk {lock}", foot_lock=lock)
@@ -88,7 +89,7 @@ def test_foot_lock_pins_ankles_in_contact(bpy_scene):
 
 
 def test_rigify_names_and_mapping_errors(bpy_scene):
-    obj = _build(dict(rm.PRESETS["RIGIFY"]), target_rest_y(np.ones(22)), extra=False)
+    obj = _build(dict(bn.PRESETS["RIGIFY"]), target_rest_y(np.ones(22)), extra=False)
     assert retarget.guess_mapping(obj)[0] == "RIGIFY"
     retarget.retarget_motion(obj, fixture_motion("03_jump"), name="jump")
     _, mapping = retarget.guess_mapping(obj)

@@ -21,9 +21,9 @@ from addon_helpers import (  # noqa: E402
 )
 
 from blender_addon import generate, keying, operators, panel  # noqa: E402
+from blender_addon.bone_names import PRESETS  # noqa: E402
 from blender_addon.keying import key_motion  # noqa: E402
 from blender_addon.retarget import guess_mapping, motion_keyer  # noqa: E402
-from blender_addon.retarget_math import PRESETS  # noqa: E402
 from blender_addon.rig import build_rig  # noqa: E402
 from mdd_core.errors import GenerationCancelled  # noqa: E402
 
