@@ -25,7 +25,7 @@ frame), mapped back to Y-up metres relative to the armature object. Also the sli
 skating (m, summed over the clip) and the share of frames the lock pinned (either foot).
 
 ``--generated N`` adds N motions of the embedded default model (``MDDPipeline.from_pretrained()``:
-``PROMPTS``, walks, runs and turns, seed = index, ``--frames`` long, the model's default 100 steps;
+``PROMPTS``, walks, runs and turns, seed = index, ``--frames`` long, the model's default steps;
 cached as ``.npy`` in ``outputs/foot_lock_generated``), retargeted onto the Mixamo-like rig and onto
 the add-on's SMPL-22 rig (template proportions: the lock against the generated motion's own skating).
 Each gets a third retarget, ``model lock``, with the model's predicted contacts (the features' last
@@ -41,6 +41,11 @@ with the joints only (the motion's contacts, as before), and once with foot lock
 the add-on's SMPL-22 rig (which the panel keys exactly, without the lock: the same three times).
 
     .venv/bin/python benchmarks/foot_lock.py --no-fixtures --panel 10
+
+``--characters N`` runs the ``--generated`` comparison (no lock, lock, model lock) with N generated motions on
+every real character of ``tests/blender/real_characters.py`` whose file is in ``$MDD_CHARACTERS``:
+
+    MDD_CHARACTERS=<folder> .venv/bin/python benchmarks/foot_lock.py --no-fixtures --characters 20
 """
 
 from __future__ import annotations
@@ -60,6 +65,7 @@ sys.path.insert(0, str(ROOT))
 
 import bpy  # noqa: E402
 
+from blender_addon import bone_names as bn  # noqa: E402
 from blender_addon import posemath as pm  # noqa: E402
 from blender_addon import retarget  # noqa: E402
 from blender_addon import retarget_math as rm  # noqa: E402
@@ -96,7 +102,7 @@ def mixamo_rig(rest_y: np.ndarray, *, units: float = 100.0, name: str = "Mixamo"
     heads = pm.to_blender(rest_y) * units
     bones = []
     for j, joint in enumerate(pm.JOINT_NAMES):
-        eb = arm.edit_bones.new(PREFIX + rm.PRESETS["MIXAMO"][joint])
+        eb = arm.edit_bones.new(PREFIX + bn.PRESETS["MIXAMO"][joint])
         child = int(pm.PRIMARY_CHILD[j])
         eb.head = heads[j].tolist()
         eb.tail = (heads[child] if child >= 0 else pm.to_blender(pm.leaf_tail(rest_y, j)) * units).tolist()
@@ -114,7 +120,7 @@ def evaluated_joints(obj: bpy.types.Object, frames: range, names: list[str] | No
 
     ``names``: the bones in SMPL order (default: the Mixamo rig's)."""
     scene = bpy.context.scene
-    names = names or [PREFIX + rm.PRESETS["MIXAMO"][j] for j in pm.JOINT_NAMES]
+    names = names or [PREFIX + bn.PRESETS["MIXAMO"][j] for j in pm.JOINT_NAMES]
     out = np.zeros((len(frames), pm.NUM_JOINTS, 3))
     for t, f in enumerate(frames):
         scene.frame_set(int(f))
@@ -328,6 +334,38 @@ def measure_generated(n: int, *, frames: int = 160, steps: int | None = None) ->
     return rows
 
 
+def measure_characters(n: int, *, frames: int = 160, steps: int | None = None) -> list[dict[str, object]]:
+    """``measure_clip`` rows of ``n`` generated motions on each real character of ``tests/blender/real_characters``
+    found in ``$MDD_CHARACTERS`` (imported at its importer's defaults, mapped as batch ``--target`` maps it)."""
+    sys.path.insert(0, str(ROOT / "tests" / "blender"))
+    import real_characters as rc
+
+    from blender_addon import sparse_rig
+
+    motions = generated_motions(n, frames=frames, steps=steps)
+    rows = []
+    for c in rc.CHARACTERS:
+        path = rc.path_of(c)
+        if path is None or c.refused:
+            continue
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        obj = rc.import_character(path)
+        mapping = rc.character_mapping(c, obj, path)
+        full, _ = sparse_rig.sparse_mapping(obj, mapping)
+        names = []  # a virtual joint (no bone) is read at its nearest real ancestor: skating looks at the feet
+        for j in range(pm.NUM_JOINTS):
+            while pm.JOINT_NAMES[j] not in full:
+                j = int(pm.PARENTS[j])
+            names.append(full[pm.JOINT_NAMES[j]])
+        for name, joints, contacts in motions:
+            row = measure_clip(obj, joints, name, contacts=contacts, names=names, mapping=mapping)
+            rows.append({"rig": c.key, "input": "generated", **row})
+            for act in list(bpy.data.actions):
+                bpy.data.actions.remove(act)
+        print(f"{c.key}: done", file=sys.stderr, flush=True)
+    return rows
+
+
 def measure_panel(n: int, *, frames: int = 160, steps: int | None = None) -> list[dict[str, object]]:
     """Skating of ``n`` motions keyed through the panel's path (the module docstring), with and without the model's
     contacts."""
@@ -371,6 +409,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--slide", type=float, default=1.3, help="root speed-up of the sliding inputs")
     parser.add_argument("--generated", type=int, default=0, help="also N motions of the default model (cached)")
     parser.add_argument("--panel", type=int, default=0, help="N motions through the panel's path (module docstring)")
+    parser.add_argument("--characters", type=int, default=0,
+                        help="N generated motions on each real character in $MDD_CHARACTERS (module docstring)")
     parser.add_argument("--frames", type=int, default=160, help="length of the generated motions")
     parser.add_argument("--steps", type=int, default=None, help="diffusion steps (default: the model's)")
     parser.add_argument("--no-fixtures", action="store_true", help="only the generated motions")
@@ -396,6 +436,11 @@ def main(argv: list[str] | None = None) -> int:
         rows += gen
     if args.panel:
         rows += measure_panel(args.panel, frames=args.frames, steps=args.steps)
+    if args.characters:
+        chars = measure_characters(args.characters, frames=args.frames, steps=args.steps)
+        print(f"\nReal characters ($MDD_CHARACTERS): {args.characters} generated motions each, {args.frames} frames")
+        print(_generated_table(chars))
+        rows += chars
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
     return 0

@@ -4,15 +4,16 @@
 
 The characters of ``tests/blender/real_characters.py`` (sources, licences and SHA-256 in
 ``tests/data/characters/LICENSE.md``; the files are looked for in ``$MDD_CHARACTERS``, else in
-``tests/data/characters``), each imported with Blender's importer at its defaults, mapped by
-``retarget.guess_mapping`` and keyed with ``retarget.retarget_motion`` (foot lock off) from:
+``tests/data/characters``), each imported with Blender's importer at its defaults, mapped as batch
+``--target`` maps it (``retarget.guess_mapping``, a VRM's own humanoid table, or a mapping file) and keyed with
+``retarget.retarget_motion`` (foot lock off) from:
 
 * ``upstream_012314``: real HumanML3D joints (``tests/fixtures/humanml3d_repr``, 170 frames);
 * ``01_walk_turn``: the fixtures' walk (template bone lengths, 160 frames).
 
-A character whose rig lacks a bone for some SMPL joint (``Character.missing``) is keyed through
-``retarget.retarget_motion`` with those joints virtual and measured with ``real_characters.measure_sparse``,
-which also gives the angle of the segments that jump a virtual joint (the bend the rig cannot make).
+A character whose rig lacks a bone for some SMPL joint is keyed with those joints virtual; all are measured with
+``real_characters.measure_sparse``, which also gives the angle of the segments that jump a virtual joint (the
+bend the rig cannot make). A rig that cannot be keyed (``Character.refused``) gets its one-line refusal.
 
 Measured on Blender's evaluated pose (``frame_set`` per frame; ``tests/blender/imported_rigs.measure``):
 per-joint world position error of the mapped bones' heads against the source joints placed as the
@@ -23,7 +24,8 @@ the angle between each driven segment and the source's (max, degrees); the pelvi
 Then rigs built from the motion's own rest with some bones left out (``real_characters.rig_without``),
 through ``retarget.retarget_motion`` (no file needed).
 
-``--render`` writes ``assets/previews/characters_<key>.png``: five poses of ``upstream_012314``
+``--render`` writes ``assets/previews/characters_<key>.png`` for the characters whose licence allows showing
+them (``Character.picture``): five poses of ``upstream_012314``
 side by side, Workbench engine, orthographic camera following the pelvis at a three-quarter view.
 """
 
@@ -57,43 +59,41 @@ RENDER_MOTION = "upstream_012314"
 PANEL = (300, 400)  # width, height of one pose
 POSES = 5
 SYNTHETIC = (("spine2",), ("spine2", "L_collar", "R_collar"), ("spine2", "spine3"),
-             ("spine2", "spine3", "L_collar", "R_collar"))  # fmt: skip
+             ("spine2", "spine3", "L_collar", "R_collar"), ("L_foot", "R_foot"))  # fmt: skip
 
 
 def measure(c: rc.Character, motion: str) -> dict:
-    """Import ``c`` into an empty scene, retarget ``motion``, measure; the armature stays in the scene."""
+    """Import ``c`` into an empty scene, map it as batch ``--target`` does (``real_characters.character_mapping``),
+    retarget ``motion`` (joints it has no bone for are virtual), measure; the armature stays in the scene."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    obj = rc.import_character(rc.path_of(c))
-    preset, mapping = retarget.guess_mapping(obj)
-    joints = fixture_motion(motion)
-    t0 = time.perf_counter()
-    keyed = retarget.retarget_motion(obj, joints, name=motion, foot_lock=False)
-    keying_s = time.perf_counter() - t0
-    names = [mapping[j] for j in pm.JOINT_NAMES]
-    scale = float(keyed.actions[0]["mdd_root_scale"])
-    m = ir.measure(obj, names, joints, ir.world_rest_heads(obj, names), scale)
-    return {"character": c.key, "preset": preset, "motion": motion, "frames": len(joints), "leg_scale": scale,
-            "retarget_s": keying_s, **m, "_obj": obj, "_pelvis": names[pm.PELVIS],
-            "_rest_world": ir.world_rest_heads(obj, names)}  # fmt: skip
-
-
-def measure_sparse(c: rc.Character, motion: str) -> dict:
-    """``measure`` through ``retarget.retarget_motion`` (a rig lacking some joints: they are virtual)."""
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    obj = rc.import_character(rc.path_of(c))
-    preset, mapping = retarget.guess_mapping(obj)
+    path = rc.path_of(c)
+    obj = rc.import_character(path)
+    mapping = rc.character_mapping(c, obj, path)
+    preset = c.preset if c.preset in ("VRM table", "mapping file") else retarget.guess_mapping(obj)[0]
     full, virtual = sparse_rig.sparse_mapping(obj, mapping)
     joints = fixture_motion(motion)
     t0 = time.perf_counter()
-    keyed = retarget.retarget_motion(obj, joints, name=motion, foot_lock=False)
+    keyed = retarget.retarget_motion(obj, joints, name=motion, mapping=mapping, foot_lock=False)
     keying_s = time.perf_counter() - t0
     scale = float(keyed.actions[0]["mdd_root_scale"])
     m = rc.measure_sparse(obj, full, virtual, joints, scale)
     rest = sparse_rig.sparse_rest_pose(obj, full, virtual)
-    return {"character": c.key, "preset": f"{preset} + virtual {', '.join(virtual)}", "motion": motion,
-            "frames": len(joints), "leg_scale": scale, "retarget_s": keying_s, **m, "_obj": obj,
+    return {"character": c.key, "preset": preset + (f" + virtual {', '.join(virtual)}" if virtual else ""),
+            "motion": motion, "frames": len(joints), "leg_scale": scale, "retarget_s": keying_s, **m, "_obj": obj,
             "_pelvis": full["pelvis"],
             "_rest_world": placement.to_world(np.array(obj.matrix_world), rest.heads)}  # fmt: skip
+
+
+def refusal(c: rc.Character) -> str:
+    """The one line a rig that cannot be keyed is refused with."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    path = rc.path_of(c)
+    obj = rc.import_character(path)
+    try:
+        retarget.check_target(obj, rc.character_mapping(c, obj, path))
+    except ValueError as err:
+        return str(err)
+    return "(not refused)"
 
 
 def _look_at(cam, target: np.ndarray, direction: np.ndarray, distance: float) -> None:
@@ -189,13 +189,16 @@ def main(argv: list[str] | None = None) -> int:
             continue
         if rc.sha256(path) != c.sha256:
             raise SystemExit(f"{path}: SHA-256 differs from tests/data/characters/LICENSE.md")
+        if c.refused:
+            print(f"| {c.key} | refused: {refusal(c)} |")
+            continue
         for motion in MOTIONS:
-            row = (measure_sparse if c.missing else measure)(c, motion)
-            skipped = f"{row['skipped_max_deg']:.2f}" if "skipped_max_deg" in row else "-"
+            row = measure(c, motion)
+            skipped = f"{row['skipped_max_deg']:.2f}" if row["preset"].count("virtual") else "-"
             print(f"| {c.key} | {row['preset']} | {motion} | {row['frames']} | {row['leg_scale']:.3f} "
                   f"| {row['pos_mean_mm']:.1f} | {row['pos_max_mm']:.1f} | {row['dir_max_deg']:.4f} | {skipped} "
                   f"| {row['spine_dir_deg']:.4f} | {row['lowest_foot_vs_rest_mm']:+.3f} | {row['retarget_s']:.2f} |")
-            if args.render and motion == RENDER_MOTION:
+            if args.render and c.picture and motion == RENDER_MOTION:
                 png = render(row, args.out / f"characters_{c.key}.png")
                 print(f"wrote {png} ({png.stat().st_size // 1024} KB)", file=sys.stderr)
             rows.append({k: v for k, v in row.items() if not k.startswith("_")})

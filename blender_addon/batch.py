@@ -54,7 +54,7 @@ from .retarget import check_target, guess_mapping, motion_keyer  # noqa: E402
 from .rig import build_rig, is_smpl_rig  # noqa: E402
 
 __all__ = ["main", "run", "script_args", "request_of", "generate_joints", "import_character", "pick_armature",
-           "CHARACTER_FORMATS"]  # fmt: skip
+           "target_mapping", "CHARACTER_FORMATS"]  # fmt: skip
 
 CHARACTER_FORMATS = {".fbx": "FBX", ".glb": "glTF", ".gltf": "glTF", ".vrm": "glTF", ".blend": "blend"}
 
@@ -173,29 +173,37 @@ def pick_armature(objects: Sequence[bpy.types.Object], name: str | None, path: P
     return arms[0]
 
 
+def target_mapping(obj: bpy.types.Object, path: Path, mapping_file: Path | None = None) -> dict[str, str] | None:
+    """The bone map for character file ``path``'s armature ``obj``: None (the guessed one) unless the file is a
+    VRM (its own humanoid table says which bone is which) or ``mapping_file`` (``--mapping``) names bones, which
+    then go over the guessed ones. ValueError naming ``--mapping`` for a bad file or a bone ``obj`` lacks."""
+    bone_map = None
+    if path.suffix.lower() in (".vrm", ".glb"):
+        try:
+            table = vrm_mapping(path)
+        except ValueError:
+            table = {}  # a plain glTF: the names are guessed
+        table = {j: b for j, b in table.items() if b in obj.data.bones}
+        bone_map = {**guess_mapping(obj)[1], **table} if table else None
+    if mapping_file is not None:
+        try:
+            from_file = read_mapping_file(mapping_file)
+        except ValueError as err:
+            raise ValueError(f"--mapping {err}") from None
+        absent = [b for b in from_file.values() if b not in obj.data.bones]
+        if absent:
+            raise ValueError(f"--mapping {mapping_file}: armature {obj.name!r} has no bone "
+                             f"{', '.join(map(repr, absent))}")  # fmt: skip
+        bone_map = {**(bone_map or guess_mapping(obj)[1]), **from_file}
+    return bone_map
+
+
 def _target_armature(args: argparse.Namespace) -> tuple[bpy.types.Object, dict[str, str] | None]:
     """(``--target``'s armature in a fresh empty scene, the bone map ``--mapping`` makes, or None: the guessed one),
     checked to be keyable (before any generation)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     obj = pick_armature(import_character(args.target), args.armature, args.target)
-    bone_map = None
-    if args.target.suffix.lower() in (".vrm", ".glb"):  # a VRM names its humanoid bones itself
-        try:
-            table = vrm_mapping(args.target)
-        except ValueError:
-            table = {}  # a plain glTF: the names are guessed
-        table = {j: b for j, b in table.items() if b in obj.data.bones}
-        bone_map = {**guess_mapping(obj)[1], **table} if table else None
-    if args.mapping is not None:
-        try:
-            from_file = read_mapping_file(args.mapping)
-        except ValueError as err:
-            raise ValueError(f"--mapping {err}") from None
-        absent = [b for b in from_file.values() if b not in obj.data.bones]
-        if absent:
-            raise ValueError(f"--mapping {args.mapping}: armature {obj.name!r} has no bone "
-                             f"{', '.join(map(repr, absent))}")  # fmt: skip
-        bone_map = {**(bone_map or guess_mapping(obj)[1]), **from_file}
+    bone_map = target_mapping(obj, args.target, args.mapping)
     try:
         kind = check_target(obj, bone_map)
     except ValueError as err:

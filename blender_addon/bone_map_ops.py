@@ -29,14 +29,14 @@ def _set_rows(settings: bpy.types.PropertyGroup, mapping: dict[str, str]) -> Non
 
 def _coverage(source: str, mapping: dict[str, str]) -> tuple[set[str], str]:
     """(report level, message) saying what ``mapping`` leaves out: required joints, or only those ``sparse_rig``
-    completes from the rig's spine chain."""
+    completes (spine joints from the rig's spine chain; other spine joints, collars and toes virtual)."""
     missing = [j for j in pm.JOINT_NAMES if not mapping.get(j)]
     required = [j for j in missing if j not in OPTIONAL_JOINTS]
     if required:
         return {"WARNING"}, f"{source}: no bone found for {', '.join(required)}; fill them in"
     if missing:
-        return {"INFO"}, (f"{source}: {22 - len(missing)} of 22 joints mapped; {', '.join(missing)} come from the "
-                          "rig's spine chain, or stay virtual where it has no bone")  # fmt: skip
+        return {"INFO"}, (f"{source}: {22 - len(missing)} of 22 joints mapped; {', '.join(missing)}: taken from the "
+                          "rig's spine chain, else virtual joints (no bone to key)")  # fmt: skip
     return {"INFO"}, f"{source}: all 22 joints mapped"
 
 

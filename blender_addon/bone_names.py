@@ -155,8 +155,9 @@ def match_hierarchy(names: Sequence[str], parents: Sequence[int], heads: np.ndar
     """SMPL joint -> bone read from the bone names and the tree (``mdd_core.mocap.humanoid``).
 
     ``names``/``parents`` (index, -1 for roots) in one order, ``heads`` (B, 3) the bones' rest heads.
-    A joint the matcher would place between two bones (a spine joint, a collar) is left out:
-    ``sparse_rig`` picks those from the rig's spine chain. ValueError (naming what is missing) when the
+    A joint the matcher would place between two bones (a spine joint, a collar) is left out, and so are the toes
+    of a rig with nothing below its ankles: ``sparse_rig`` picks the spine from the rig's spine chain and makes
+    the rest virtual. ValueError (naming what is missing) when the
     rig has no legs, arms or head the matcher can find.
     """
     order = _parents_first(parents)  # the matcher reads a file's joint order, where parents come first
@@ -164,10 +165,14 @@ def match_hierarchy(names: Sequence[str], parents: Sequence[int], heads: np.ndar
     heads = np.asarray(heads, dtype=float).reshape(-1, 3)[order]
     try:
         match = match_humanoid([names[k] for k in order], [where[parents[k]] if parents[k] >= 0 else -1
-                                                           for k in order], heads)  # fmt: skip
+                                                           for k in order], heads, toes=False)  # fmt: skip
     except UnknownRigError as exc:
         raise ValueError(f"bone names: {exc}") from None
-    return {j: p.a for j, p in match.preset.joints.items() if p.b is None}
+    out = {j: p.a for j, p in match.preset.joints.items() if p.b is None}
+    for side in "LR":  # an ankle with nothing below it stands for its own toe: the toe is left to sparse_rig
+        if out.get(f"{side}_foot") == out.get(f"{side}_ankle"):
+            del out[f"{side}_foot"]
+    return out
 
 
 def _parents_first(parents: Sequence[int]) -> list[int]:
@@ -211,8 +216,8 @@ def guess_mapping(names: Sequence[str], parents: Sequence[int], heads: np.ndarra
     return max(candidates, key=lambda c: (sum(j in c[1] for j in _REQUIRED), len(c[1])))
 
 
-# The joints every rig needs a bone for (sparse_rig makes the spine joints and collars virtual when missing)
-_REQUIRED = tuple(j for j in pm.JOINT_NAMES if not j.startswith("spine") and not j.endswith("_collar"))
+# The joints every rig needs a bone for (sparse_rig makes the spine joints, collars and toes virtual when missing)
+_REQUIRED = tuple(j for j in pm.JOINT_NAMES if not j.startswith("spine") and not j.endswith(("_collar", "_foot")))
 
 
 def read_mapping_file(path: str | Path) -> dict[str, str]:

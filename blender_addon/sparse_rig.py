@@ -1,4 +1,4 @@
-"""Retarget onto rigs that have fewer bones than SMPL-22: one or two spine bones, no collars.
+"""Retarget onto rigs that have fewer bones than SMPL-22: one or two spine bones, no collars, no toes.
 
 Many real characters lack a bone for some SMPL joints: GDQuest's Mannequiny has two spine
 bones, Khronos' RiggedFigure and CesiumMan have two and no collars. ``retarget.retarget_motion``
@@ -10,7 +10,9 @@ its real parent, so the virtual joint's turn is folded into it. The bend at a vi
 cannot be made (there is no bone to bend): the bone below it is pointed straight at the next real
 joint, so the joints above keep their positions and that segment's direction is the chord of the
 source's bent spine (``benchmarks/real_characters.py`` measures it). A virtual collar's shrug is lost:
-the shoulder hangs where the rig's chest puts it.
+the shoulder hangs where the rig's chest puts it. A rig without toe bones gets virtual toes at the ball of the
+foot (ahead of and below the ankle, scaled by its shin): the ankle bone turns as SMPL's foot does, and the
+foot lock holds that point.
 
 The spine is read from the rig's hierarchy: the bones between the pelvis's and the neck's bones;
 with two, the lower is spine1 and the upper (where the neck and arms hang) spine3; with one, it is
@@ -30,8 +32,11 @@ from . import posemath as pm
 
 __all__ = ["OPTIONAL_JOINTS", "sparse_mapping", "sparse_rest_pose", "solve_sparse"]
 
-OPTIONAL_JOINTS = ("spine1", "spine2", "spine3", "L_collar", "R_collar")
+OPTIONAL_JOINTS = ("spine1", "spine2", "spine3", "L_collar", "R_collar", "L_foot", "R_foot")
 _COLLAR_AT = 0.5  # a virtual collar's head: this far from spine3's head toward the shoulder's
+# A virtual toe (the ball of the foot) in units of the rig's shin, from its ankle: forward and down, as on
+# HumanML3D's template (shin 0.40 m, ankle -> foot 0.12 m forward and 0.07 m down)
+_TOE_FORWARD, _TOE_DOWN = 0.30, 0.17
 
 
 def _chain_between(bones, top: str, bottom: str) -> list[str]:
@@ -135,6 +140,18 @@ def sparse_rest_pose(obj: bpy.types.Object, mapping: Mapping[str, str], virtual:
             s3, sh = idx["spine3"], idx[f"{side}_shoulder"]
             heads[c] = heads[s3] + _COLLAR_AT * (heads[sh] - heads[s3])
             rots[c] = rots[s3]
+    up = heads[idx["neck"]] - heads[idx["pelvis"]]
+    up /= np.linalg.norm(up)
+    left = heads[idx["L_hip"]] - heads[idx["R_hip"]]
+    forward = np.cross(left, up)  # the rig faces where cross(left, up) points (-Y for Blender's front view)
+    forward /= np.linalg.norm(forward)
+    for side in "LR":
+        toe = idx[f"{side}_foot"]
+        if pm.JOINT_NAMES[toe] in virtual:  # no toe bone: the ball of the foot ahead of the ankle, on its floor
+            ankle, knee = idx[f"{side}_ankle"], idx[f"{side}_knee"]
+            shin = float(np.linalg.norm(heads[ankle] - heads[knee]))
+            heads[toe] = heads[ankle] + shin * (_TOE_FORWARD * forward - _TOE_DOWN * up)
+            rots[toe] = rots[ankle]
     return pm.RestPose(heads, rots)
 
 
@@ -157,8 +174,10 @@ def solve_sparse(positions: np.ndarray, rest: pm.RestPose,
         c = int(pm.PRIMARY_CHILD[j])
         if j == pm.PELVIS or c < 0 or pm.JOINT_NAMES[c] not in virtual:
             continue  # (the pelvis also carries the hips: it keeps the solver's rotation)
-        while pm.JOINT_NAMES[c] in virtual:
+        while c >= 0 and pm.JOINT_NAMES[c] in virtual:
             c = int(pm.PRIMARY_CHILD[c])
+        if c < 0:  # the chain ends virtual (no toe bone): the solver's rotation already points at the virtual end
+            continue
         now = np.einsum("...ik,k->...i", g[..., j, :, :], rest.heads[c] - rest.heads[j])
         g[..., j, :, :] = pm.swing(now, p[..., c, :] - p[..., j, :]) @ g[..., j, :, :]
     qg = pm.matrix_to_quat(g)

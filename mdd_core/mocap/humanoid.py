@@ -124,8 +124,12 @@ class _Tree:
         return next(k for k in reversed(pa) if k in pb)
 
 
-def match_humanoid(names: Sequence[str], parents: Sequence[int], rest: np.ndarray) -> HumanoidMatch:
+def match_humanoid(names: Sequence[str], parents: Sequence[int], rest: np.ndarray, *,
+                   toes: bool = True) -> HumanoidMatch:  # fmt: skip
     """A preset for a humanoid skeleton: ``names``/``parents`` in file order, ``rest`` (P, 3) one frame's positions.
+
+    ``toes=False`` (a rig to key, not mocap to read) accepts an ankle with nothing below it: its foot joint is then
+    the ankle itself.
 
     Raises:
         UnknownRigError: what could not be found (e.g. "no joint named like a left hand").
@@ -155,7 +159,7 @@ def match_humanoid(names: Sequence[str], parents: Sequence[int], rest: np.ndarra
             continue
         hip, knee, ankle = leg[-3:]
         toe = _toe(tree, ankle)
-        if toe is None:
+        if toe is None and toes:
             problems.append(f"nothing below the {side} ankle {names[ankle]!r} to place the foot (toe) joint")
             continue
         arm = tree.chain(ends[side + "hand"])
@@ -167,9 +171,10 @@ def match_humanoid(names: Sequence[str], parents: Sequence[int], rest: np.ndarra
         collar = Point(names[arm[-4]]) if len(arm) >= 4 else Point(names[chest], names[shoulder], 0.5)
         joints |= {
             f"{side}_hip": Point(names[hip]), f"{side}_knee": Point(names[knee]), f"{side}_ankle": Point(names[ankle]),
-            f"{side}_foot": Point(names[toe]), f"{side}_collar": collar, f"{side}_shoulder": Point(names[shoulder]),
+            f"{side}_collar": collar, f"{side}_shoulder": Point(names[shoulder]),
             f"{side}_elbow": Point(names[elbow]), f"{side}_wrist": Point(names[wrist]),
         }  # fmt: skip
+        joints[f"{side}_foot"] = Point(names[toe if toe is not None else ankle])  # toes=False: the ankle itself
     head = tree.shallowest({"head"}, None)
     if head is None or chest not in tree.path(head):
         problems.append(f"no joint named like a head below the chest {names[chest]!r}")

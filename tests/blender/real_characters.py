@@ -27,10 +27,23 @@ class Character:
     key: str
     file: str
     sha256: str
-    preset: str  # what guess_mapping finds
+    preset: str  # what the mapping is found by (retarget.guess_mapping's preset, or "VRM table", "mapping file")
     note: str
     missing: tuple[str, ...] = ()  # SMPL joints the rig has no bone for (virtual joints, sparse_rig)
+    picture: bool = False  # its licence lets the README show a render of it
+    mapping: tuple[tuple[str, str], ...] = ()  # a mapping file's rows (SMPL joint, bone) where names do not say
+    refused: str = ""  # the one-line refusal expected (a rig that cannot be keyed), as a regular expression
 
+
+# CesiumMan's bones say neither foot nor hand: a user's mapping file (the panel's Save Bone Map) says which is which
+_CESIUM = (("pelvis", "Skeleton_torso_joint_1"), ("spine1", "Skeleton_torso_joint_2"), ("spine3", "torso_joint_3"),
+           ("neck", "Skeleton_neck_joint_1"), ("head", "Skeleton_neck_joint_2"),
+           ("L_shoulder", "Skeleton_arm_joint_L__4_"), ("L_elbow", "Skeleton_arm_joint_L__3_"),
+           ("L_wrist", "Skeleton_arm_joint_L__2_"), ("R_shoulder", "Skeleton_arm_joint_R"),
+           ("R_elbow", "Skeleton_arm_joint_R__2_"), ("R_wrist", "Skeleton_arm_joint_R__3_"),
+           ("L_hip", "leg_joint_L_1"), ("L_knee", "leg_joint_L_2"), ("L_ankle", "leg_joint_L_3"),
+           ("L_foot", "leg_joint_L_5"), ("R_hip", "leg_joint_R_1"), ("R_knee", "leg_joint_R_2"),
+           ("R_ankle", "leg_joint_R_3"), ("R_foot", "leg_joint_R_5"))  # fmt: skip
 
 CHARACTERS: tuple[Character, ...] = (
     Character(
@@ -38,7 +51,7 @@ CHARACTERS: tuple[Character, ...] = (
         "206cb651484baf9aaa29a030a38feecbe29575c3e1cbd820a58fa343c2ae14c4",
         "RIGIFY",
         "orange-juice-games' CC0 base mesh: a Rigify metarig with a one-bone neck (no spine.006), "
-        "A-pose, facing +X, armature origin at the pelvis",
+        "A-pose, facing +X, armature origin at the pelvis", picture=True,
     ),
     Character(
         "mannequiny", "mannequiny-0.3.0.glb",
@@ -46,7 +59,76 @@ CHARACTERS: tuple[Character, ...] = (
         "UNREAL",
         "GDQuest's Mannequiny 0.3.0 (CC BY 4.0): Unreal-style names with '.l' sides, two spine bones "
         "(spine_01, spine_02: no third), so 21 of 22 joints map; spine2 is virtual (sparse_rig)",
-        missing=("spine3",),
+        missing=("spine3",), picture=True,
+    ),
+    Character(
+        "xbot", "Xbot_threejs.glb", "002f8d269de68e5dce3d25195caf390d1aa359bbfaae3fcf4c8dc78ec36c3ba5", "MIXAMO",
+        "Mixamo's X Bot as three.js ships it (glTF): mixamorig: names, T-pose, eye and HeadTop_End leaves",
+        picture=True,
+    ),
+    Character(
+        "mixamo_fbx", "mixamo_threejs.fbx", "062bfc75d03a68b8a4aaa4cae6d50c6624bef45684df8aca5302ab1023e27d6c",
+        "MIXAMO",
+        "a Mixamo FBX download (three.js' examples/models/fbx/mixamo.fbx): at the FBX importer's defaults the "
+        "armature object is rotated 90 degrees about X and scaled 0.01", picture=True,
+    ),
+    Character(
+        "soldier", "Soldier_threejs.glb", "dfb230fc1f942f259dd00281a1186953ad602fc5d69067ce63e24b2aa439736b",
+        "MIXAMO", "three.js' Soldier (Mixamo rig, an old glTF exporter, two skins): faces +Y, away from the front",
+    ),
+    Character(
+        "readyplayer_me", "readyplayer.me_threejs.glb",
+        "b69cec7a5cc7dc7e1c1f19c324024d090ae06e1315441a7bce4bf236112addc1", "MIXAMO",
+        "a Ready Player Me avatar (three.js' examples): Mixamo names without a prefix, arms 59 degrees down",
+    ),
+    Character(
+        "vroid_boy", "anime_boy_vroid_gltf/anime_boy_vroid.gltf",
+        "1c0d4d68957f1051a0edbb9e1e297699e80c18cb736884bd5f8aed90b9049c65", "HIERARCHY",
+        "a VRoid character converted by Sketchfab (glTF + .bin + textures): J_Bip_ names with numbers appended "
+        "(J_Bip_L_UpperArm_78), so no preset matches; the names and hierarchy do. Faces +Y", picture=True,
+    ),
+    Character(
+        "cryptovoxels", "cryptovoxels.vrm", "c5b3ae99adb04138f757b26e836c9e7d763377e7dd7b0c646c2515e818e0cad3",
+        "VRM table",
+        "a VRM 0.x avatar (names with spaces: 'Left leg', 'Left elbow'); the file's own humanoid table maps it. "
+        "Faces +Y (VRM 0.x)", picture=True,
+    ),
+    Character(
+        "vrm1", "VRMConstraintTest_godot_ik_humanoid.glb",
+        "e726841cd8c1aceef34ffd66ec44464bb82bfc225ef5ea1141a4d9de8dce7f09", "VRM table",
+        "a VRM 1.0 avatar (VRMC_vrm; Blender-style names upper_leg.L, upper_chest) saved as .glb", picture=True,
+    ),
+    Character(
+        "go_makehuman", "GoMakeHumanDot_anim.glb",
+        "bfa842a5c59cd48669ab957a51ad32fde4e02a975d16e75ca262fba4d9702d75", "HIERARCHY",
+        "a MakeHuman body rigged with Rigify-like names (hips, chest1, thigh.L; CC0), seven skins on one "
+        "armature, A-pose", picture=True,
+    ),
+    Character(
+        "cesium_man", "CesiumMan.glb", "d9331e2448b9926a95fdf80f7ee1eff0be8b2c8eb12d503bfbe96aa3a9a59411",
+        "mapping file",
+        "Khronos' CesiumMan (19 joints named Skeleton_torso_joint_1, leg_joint_L_3, ...): no name says foot or "
+        "hand, so a mapping file maps it; no collars (virtual)", missing=("spine2", "L_collar", "R_collar"),
+        picture=True, mapping=_CESIUM,
+    ),
+    Character(
+        "lowpoly_kobold", "LowPolyBoldV2_OverteItems.fbx",
+        "5a544142b400751c7c79001488c95fbab9e2760b5fddcee5b9c30811b9740049", "RIGIFY+HIERARCHY",
+        "an Overte avatar (FBX): Rigify metarig names with its thighs renamed 'Upper-Leg.L'; the table maps 20 "
+        "joints, the hierarchy the thighs",
+    ),
+    Character(
+        "meebit", "meebit_09842.vrm", "a1352daa10a33d21cc73de1464ab8bcf31047302e8d33504e04dc0fc9a65efa4",
+        "VRM table",
+        "a voxel Meebit (VRM 0.x, 19 bones: HipsBone, LeftUpperLegBone, ...) with no toe bones: virtual toes at the "
+        "ball of each foot; its licence forbids redistribution, so no picture", missing=("L_foot", "R_foot"),
+    ),
+    Character(
+        "robot_expressive", "RobotExpressive_threejs.glb",
+        "047f5e5fb3bb6d378bd1df16ca6137f2a596c99b3a1b5690b4020c05aaf6f319", "MIXAMO",
+        "Quaternius' RobotExpressive (CC0): an IK rig whose feet hang from the root, not from the legs, and whose "
+        "hands are palms: refused in one line",
+        refused=r"unmapped required bones: L_hip, R_hip, L_knee, R_knee, L_ankle, R_ankle, L_foot, R_foot",
     ),
 )  # fmt: skip
 
@@ -73,7 +155,7 @@ def import_character(path: Path):
 
     before = {o.name for o in bpy.data.objects}
     suffix = Path(path).suffix.lower()
-    if suffix in (".glb", ".gltf"):
+    if suffix in (".glb", ".gltf", ".vrm"):
         bpy.ops.import_scene.gltf(filepath=str(path))
     elif suffix == ".fbx":
         bpy.ops.import_scene.fbx(filepath=str(path))
@@ -85,6 +167,22 @@ def import_character(path: Path):
     bpy.context.view_layer.update()
     return arms[0]
 
+
+
+def character_mapping(c: Character, obj, path: Path) -> dict[str, str]:
+    """The bone map batch ``--target`` uses for ``c``'s file (``batch.target_mapping``: the guess, a VRM's own
+    table, and ``c.mapping`` as a mapping file over them)."""
+    import tempfile
+
+    from blender_addon import batch, bone_names, retarget
+
+    mapping_file = None
+    with tempfile.TemporaryDirectory() as tmp:
+        if c.mapping:
+            mapping_file = Path(tmp) / f"{c.key}.json"
+            bone_names.write_mapping_file(mapping_file, dict(c.mapping), armature=obj.name)
+        found = batch.target_mapping(obj, path, mapping_file)
+    return found if found is not None else retarget.guess_mapping(obj)[1]
 
 
 def measure_sparse(obj, full: dict[str, str], virtual: tuple[str, ...], joints_y, scale: float) -> dict:
@@ -127,16 +225,37 @@ def measure_sparse(obj, full: dict[str, str], virtual: tuple[str, ...], joints_y
     d, s = angles(driven), angles(skipped)
     first = col[min(j for j in (pm.SPINE1, pm.SPINE2, pm.SPINE3) if j in col)]
     up = ir._angle_deg(got[:, first] - got[:, 0], want[:, first] - want[:, 0])
-    feet = [col[j] for j in (pm.L_ANKLE, pm.R_ANKLE, pm.L_FOOT, pm.R_FOOT)]
+    feet = [col[j] for j in (pm.L_ANKLE, pm.R_ANKLE, pm.L_FOOT, pm.R_FOOT) if j in col]
     rest_w = placement.to_world(mw, rest.heads[real])
+    lowest, rest_lowest = got[:, feet, 2].min(), rest_w[feet, 2].min()
+    toes = [j for j in (pm.L_FOOT, pm.R_FOOT) if pm.JOINT_NAMES[j] in virtual]
+    if toes:  # a virtual toe rides on its ankle bone: where the evaluated ankle carries it
+        tips = _carried(obj, [full[pm.JOINT_NAMES[pm.PARENTS[j]]] for j in toes], rest.heads[toes], frames)
+        lowest = min(lowest, tips[..., 2].min())
+        rest_lowest = min(rest_lowest, placement.to_world(mw, rest.heads[toes])[:, 2].min())
     pos = np.linalg.norm(got - want, axis=-1) / scale * 1e3
     return {
         "pos_mean_mm": float(pos.mean()), "pos_max_mm": float(pos.max()),
         "dir_mean_deg": float(d.mean()), "dir_max_deg": float(d.max()),
         "skipped_mean_deg": float(s.mean()), "skipped_max_deg": float(s.max()),
         "spine_dir_deg": float(up.max()),
-        "lowest_foot_vs_rest_mm": float((got[:, feet, 2].min() - rest_w[feet, 2].min()) * 1e3),
+        "lowest_foot_vs_rest_mm": float((lowest - rest_lowest) * 1e3),
     }  # fmt: skip
+
+
+def _carried(obj, bones: list[str], points: np.ndarray, frames) -> np.ndarray:
+    """World positions (T, len(bones), 3) of armature-space rest ``points`` carried by ``bones``' evaluated poses."""
+    import bpy
+
+    out = np.zeros((len(frames), len(bones), 3))
+    for t, f in enumerate(frames):
+        bpy.context.scene.frame_set(int(f))
+        ob = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        mw = np.array(ob.matrix_world)
+        for k, (b, x) in enumerate(zip(bones, points, strict=True)):
+            m = mw @ np.array(ob.pose.bones[b].matrix) @ np.linalg.inv(np.array(obj.data.bones[b].matrix_local))
+            out[t, k] = m[:3, :3] @ x + m[:3, 3]
+    return out
 
 
 def rig_without(drop: tuple[str, ...]):

@@ -75,7 +75,7 @@ def test_user_rig_fbx_carries_its_own_skinned_mesh(bpy_scene, tmp_path):
     frames = (1, 60)
     want = {}
     for f in frames:
-        bpy_scene.frame_set(f)
+        bpy.context.scene.frame_set(f)  # (mixamo_fbx reloaded the file: the fixture's scene is gone)
         want[f] = evaluated_vertices(skin)
     path = export.export_motion(obj, tmp_path / "walk.fbx")
     bpy.ops.wm.read_factory_settings(use_empty=True)

@@ -137,7 +137,7 @@ def test_a_bad_worker_python_is_an_error_even_when_the_model_runs_here(addon, tm
     bpy.context.preferences.addons["blender_addon"].preferences.worker_python = str(tmp_path / "no_python")
     _animated_target(addon)
     before = scene_snapshot(addon)
-    with pytest.raises(RuntimeError, match=r"^Worker Python '.*no_python': no such file; set it in the add-on's"):
+    with pytest.raises(RuntimeError, match=r"^Error: Worker Python '.*no_python': no such file; set it in"):
         bpy.ops.mdd.generate()
     with pytest.raises(generate.ModelUnavailableError, match=r"Worker Python '.*no_python': no such file"):
         generate.start_job(_request(), "", "CPU", str(tmp_path / "no_python"))

@@ -174,7 +174,7 @@ def test_stale_pose_scale_is_reset_and_the_pose_exact(bpy_scene):
 
 
 @pytest.mark.parametrize("drop", [("spine2",), ("spine2", "L_collar", "R_collar"), ("spine2", "spine3"),
-                                  ("spine2", "spine3", "L_collar", "R_collar")])
+                                  ("spine2", "spine3", "L_collar", "R_collar"), ("L_foot", "R_foot")])
 def test_sparse_retarget_without_spine_bones_or_collars(bpy_scene, drop):
     """Rigs built without some bones (as RiggedFigure/CesiumMan lack collars and a spine bone): those joints are
     virtual, the rest is keyed; driven segments follow the source, upright, feet on the floor."""
@@ -209,3 +209,27 @@ def test_reset_pose_scale_is_put_back_when_keying_fails(bpy_scene, monkeypatch):
     with pytest.raises(RuntimeError, match="injected"):
         retarget.retarget_motion(obj, fixture_motion("01_walk_turn"), name="walk", foot_lock=False)
     assert tuple(round(v, 6) for v in obj.pose.bones["LeftUpLeg"].scale) == (1.0, 1.05, 1.0)
+
+
+@pytest.mark.parametrize("key", [c.key for c in rc.CHARACTERS])
+def test_every_character_follows_the_motion_upright_on_the_floor(bpy_scene, key):
+    """Each character imported at its importer's defaults and mapped as batch ``--target`` maps it (the guess, a
+    VRM's own table, a mapping file): the driven segments point as the source's, the spine upright, the lowest foot
+    at the rest's floor; joints it has no bone for are the ones listed; a rig that cannot be keyed is refused in
+    one line."""
+    c = BY_KEY[key]
+    obj = _load(key)
+    mapping = rc.character_mapping(c, obj, rc.path_of(c))
+    if c.refused:
+        with pytest.raises(ValueError, match=c.refused) as err:
+            retarget.check_target(obj, mapping)
+        assert "\n" not in str(err.value)
+        return
+    full, virtual = sparse_rig.sparse_mapping(obj, mapping)
+    assert set(virtual) <= set(sparse_rig.OPTIONAL_JOINTS)
+    joints = fixture_motion("01_walk_turn")
+    keyed = retarget.retarget_motion(obj, joints, name="walk", mapping=mapping, foot_lock=False)
+    assert keyed.actions[0].get("mdd_virtual_joints", "") == ", ".join(virtual)
+    m = rc.measure_sparse(obj, full, virtual, joints, keyed.actions[0]["mdd_root_scale"])
+    assert m["dir_max_deg"] < 0.05 and m["spine_dir_deg"] < 0.05, m
+    assert abs(m["lowest_foot_vs_rest_mm"]) < 0.5, m
