@@ -334,9 +334,11 @@ def measure_generated(n: int, *, frames: int = 160, steps: int | None = None) ->
     return rows
 
 
-def measure_characters(n: int, *, frames: int = 160, steps: int | None = None) -> list[dict[str, object]]:
+def measure_characters(n: int, *, frames: int = 160, steps: int | None = None,
+                       only: list[str] | None = None) -> list[dict[str, object]]:  # fmt: skip
     """``measure_clip`` rows of ``n`` generated motions on each real character of ``tests/blender/real_characters``
-    found in ``$MDD_CHARACTERS`` (imported at its importer's defaults, mapped as batch ``--target`` maps it)."""
+    found in ``$MDD_CHARACTERS`` (imported at its importer's defaults, mapped as batch ``--target`` maps it);
+    ``only``: just these keys."""
     sys.path.insert(0, str(ROOT / "tests" / "blender"))
     import real_characters as rc
 
@@ -346,7 +348,7 @@ def measure_characters(n: int, *, frames: int = 160, steps: int | None = None) -
     rows = []
     for c in rc.CHARACTERS:
         path = rc.path_of(c)
-        if path is None or c.refused:
+        if path is None or c.refused or (only and c.key not in only):
             continue
         bpy.ops.wm.read_factory_settings(use_empty=True)
         obj = rc.import_character(path)
@@ -411,6 +413,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--panel", type=int, default=0, help="N motions through the panel's path (module docstring)")
     parser.add_argument("--characters", type=int, default=0,
                         help="N generated motions on each real character in $MDD_CHARACTERS (module docstring)")
+    parser.add_argument("--character", action="append", default=[], help="--characters: only this key (repeatable)")
     parser.add_argument("--frames", type=int, default=160, help="length of the generated motions")
     parser.add_argument("--steps", type=int, default=None, help="diffusion steps (default: the model's)")
     parser.add_argument("--no-fixtures", action="store_true", help="only the generated motions")
@@ -437,7 +440,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.panel:
         rows += measure_panel(args.panel, frames=args.frames, steps=args.steps)
     if args.characters:
-        chars = measure_characters(args.characters, frames=args.frames, steps=args.steps)
+        chars = measure_characters(args.characters, frames=args.frames, steps=args.steps, only=args.character)
         print(f"\nReal characters ($MDD_CHARACTERS): {args.characters} generated motions each, {args.frames} frames")
         print(_generated_table(chars))
         rows += chars

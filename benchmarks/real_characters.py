@@ -25,7 +25,8 @@ Then rigs built from the motion's own rest with some bones left out (``real_char
 through ``retarget.retarget_motion`` (no file needed).
 
 ``--render`` writes ``assets/previews/characters_<key>.png`` for the characters whose licence allows showing
-them (``Character.picture``): five poses of ``upstream_012314``
+them (``Character.picture``), and ``characters_gallery.png`` (the middle pose of each): five poses of
+``upstream_012314``
 side by side, Workbench engine, orthographic camera following the pelvis at a three-quarter view.
 """
 
@@ -124,9 +125,10 @@ def render(row: dict, out: Path) -> Path:
     world = bpy.data.worlds.new("bg")
     world.color = (0.93, 0.93, 0.93)
     sc.world = world
-    for o in bpy.data.objects:
+    for o in bpy.data.objects:  # the character's skin only: props the file carries beside it are not shown
         if o.type == "MESH":
             o.color = (0.86, 0.62, 0.45, 1.0)
+            o.hide_render = not any(m.type == "ARMATURE" and m.object == obj for m in o.modifiers)
     sc.display.shading.background_type = "VIEWPORT"
     sc.display.shading.background_color = (0.95, 0.95, 0.95)
     rest = row["_rest_world"]
@@ -171,6 +173,24 @@ def render(row: dict, out: Path) -> Path:
     return out
 
 
+def gallery(keys: list[str], folder: Path, out: Path, *, pose: int = 2, columns: int = 5, scale: float = 0.6) -> Path:
+    """One picture of all characters: pose ``pose`` of each ``characters_<key>.png`` strip, labelled, in a grid."""
+    from PIL import Image, ImageDraw
+
+    w, h = int(PANEL[0] * scale), int(PANEL[1] * scale)
+    rows = -(-len(keys) // columns)
+    sheet = Image.new("RGB", (w * min(columns, len(keys)), (h + 18) * rows), (255, 255, 255))
+    draw = ImageDraw.Draw(sheet)
+    for i, key in enumerate(keys):
+        strip = Image.open(folder / f"characters_{key}.png").convert("RGB")
+        tile = strip.crop((pose * PANEL[0], 22, (pose + 1) * PANEL[0], 22 + PANEL[1])).resize((w, h), Image.LANCZOS)
+        x, y = (i % columns) * w, (i // columns) * (h + 18)
+        sheet.paste(tile, (x, y + 18))
+        draw.text((x + 6, y + 3), key, fill=(40, 40, 40))
+    sheet.save(out, optimize=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--render", action="store_true", help="write assets/previews/characters_<key>.png")
@@ -202,6 +222,10 @@ def main(argv: list[str] | None = None) -> int:
                 png = render(row, args.out / f"characters_{c.key}.png")
                 print(f"wrote {png} ({png.stat().st_size // 1024} KB)", file=sys.stderr)
             rows.append({k: v for k, v in row.items() if not k.startswith("_")})
+    if args.render:
+        shown = [c.key for c in rc.CHARACTERS if c.picture and (args.out / f"characters_{c.key}.png").is_file()]
+        png = gallery(shown, args.out, args.out / "characters_gallery.png")
+        print(f"wrote {png} ({png.stat().st_size // 1024} KB)", file=sys.stderr)
     print("\nrigs built from the motion's rest without some bones (virtual joints, upstream_012314):")
     print("| bones left out | pos mean mm | pos max mm | segment max ° | across a virtual joint max ° "
           "| lowest foot vs rest mm |")

@@ -96,7 +96,9 @@ CHARACTERS: tuple[Character, ...] = (
     Character(
         "vrm1", "VRMConstraintTest_godot_ik_humanoid.glb",
         "e726841cd8c1aceef34ffd66ec44464bb82bfc225ef5ea1141a4d9de8dce7f09", "VRM table",
-        "a VRM 1.0 avatar (VRMC_vrm; Blender-style names upper_leg.L, upper_chest) saved as .glb", picture=True,
+        "a VRM 1.0 avatar (VRMC_vrm; Blender-style names upper_leg.L, upper_chest) saved as .glb. A test of VRM's "
+        "node constraints: its arm pieces are weighted to aim/rotation helper bones beside the arm chain that those "
+        "constraints drive, which Blender's importer does not make, so they stay at rest (no picture)",
     ),
     Character(
         "go_makehuman", "GoMakeHumanDot_anim.glb",
@@ -128,7 +130,7 @@ CHARACTERS: tuple[Character, ...] = (
         "047f5e5fb3bb6d378bd1df16ca6137f2a596c99b3a1b5690b4020c05aaf6f319", "MIXAMO",
         "Quaternius' RobotExpressive (CC0): an IK rig whose feet hang from the root, not from the legs, and whose "
         "hands are palms: refused in one line",
-        refused=r"unmapped required bones: L_hip, R_hip, L_knee, R_knee, L_ankle, R_ankle, L_foot, R_foot",
+        refused=r"unmapped required bones: L_hip, R_hip, L_knee, R_knee, L_ankle, R_ankle, L_shoulder, R_shoulder",
     ),
 )  # fmt: skip
 

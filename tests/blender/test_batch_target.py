@@ -186,7 +186,7 @@ def test_bad_targets_exit_2_with_one_line_and_write_nothing(characters, tmp_path
     base = ["--joints", str(folder / "walk.npy"), *outs]
     cases = [
         (["--target", str(folder / "none.fbx")], "none.fbx: no such file"),
-        (["--target", str(folder / "walk.npy")], "expected a .fbx, .glb, .gltf, .blend file"),
+        (["--target", str(folder / "walk.npy")], "expected a .fbx, .glb, .gltf, .vrm, .blend file"),
         (["--target", str(folder / "garbage.fbx")], "garbage.fbx: Blender's FBX import failed: "),
         (["--target", str(folder / "garbage.glb")], "garbage.glb: Blender's glTF import failed: "),
         (["--target", str(folder / "garbage.blend")], "garbage.blend: Blender's blend import failed: "),

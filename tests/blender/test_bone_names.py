@@ -100,6 +100,22 @@ def test_hierarchy_matcher_skips_twist_bones():
     assert "mHipLeftTwist" not in mapping.values() and "mElbowRightTwist" not in mapping.values()
 
 
+def test_a_rig_without_toe_bones_maps_all_but_the_toes_and_mocap_still_needs_them():
+    from mdd_core.mocap.humanoid import match_humanoid
+    from mdd_core.mocap.rigs import UnknownRigError
+
+    bones, parents, _ = _tree(SECOND_LIFE)
+    keep = [k for k, b in enumerate(bones) if b not in ("mFootLeft", "mFootRight")]
+    where = {k: n for n, k in enumerate(keep)}
+    sub_bones = [bones[k] for k in keep]
+    sub_parents = [where[parents[k]] if parents[k] >= 0 else -1 for k in keep]
+    heads = _rest()[keep]
+    mapping = bn.match_hierarchy(sub_bones, sub_parents, heads)
+    assert "L_foot" not in mapping and "R_foot" not in mapping and mapping["L_ankle"] == "mAnkleLeft"
+    with pytest.raises(UnknownRigError, match="nothing below the L ankle 'mAnkleLeft'"):
+        match_humanoid(sub_bones, sub_parents, heads)  # a mocap file must have its toes
+
+
 def test_unreadable_names_map_nothing_and_say_why():
     names = {j: f"Bone.{k:03d}" for k, j in enumerate(pm.JOINT_NAMES)}
     bones, parents, _ = _tree(names)

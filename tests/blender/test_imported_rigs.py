@@ -98,7 +98,8 @@ def test_partial_rigify_rig_names_missing_joints_and_leaves_the_scene(bpy_scene)
         obj.data.edit_bones.remove(obj.data.edit_bones[name])
     bpy.ops.object.mode_set(mode="OBJECT")
     n_actions = len(bpy.data.actions)
-    with pytest.raises(ValueError, match=r"^bone mapping: unmapped required bones: R_foot, L_wrist$"):
+    # (toe.R missing is no error: the toe becomes a virtual joint, sparse_rig)
+    with pytest.raises(ValueError, match=r"^bone mapping: unmapped required bones: L_wrist$"):
         retarget.retarget_motion(obj, fixture_motion("03_jump"), name="jump")
     assert len(bpy.data.actions) == n_actions and obj.animation_data is None
 
