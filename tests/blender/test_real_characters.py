@@ -233,3 +233,25 @@ def test_every_character_follows_the_motion_upright_on_the_floor(bpy_scene, key)
     m = rc.measure_sparse(obj, full, virtual, joints, keyed.actions[0]["mdd_root_scale"])
     assert m["dir_max_deg"] < 0.05 and m["spine_dir_deg"] < 0.05, m
     assert abs(m["lowest_foot_vs_rest_mm"]) < 0.5, m
+
+
+@pytest.mark.parametrize("key", ["cryptovoxels", "mixamo_fbx"])
+def test_batch_onto_a_real_character_file(bpy_scene, tmp_path, key):
+    """``python -m blender_addon.batch --joints ... --target FILE``: a VRM (its humanoid table) and a Mixamo FBX,
+    exported as FBX with the character's own skin, read back at the FBX importer's defaults."""
+    from blender_addon import batch
+
+    c = BY_KEY[key]
+    path = rc.path_of(c)
+    if path is None:
+        pytest.skip(f"{c.file} not in {rc.folder()}")
+    np.save(tmp_path / "walk.npy", fixture_motion("01_walk_turn").astype(np.float32))
+    out, fbx = tmp_path / "scene.blend", tmp_path / "walk.fbx"
+    assert batch.main(["--joints", str(tmp_path / "walk.npy"), "--target", str(path), "--out", str(out),
+                       "--export", str(fbx)]) == 0  # fmt: skip
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert bpy.ops.import_scene.fbx(filepath=str(fbx)) == {"FINISHED"}
+    (arm,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    skins = [o for o in bpy.data.objects if o.type == "MESH"
+             and any(m.type == "ARMATURE" and m.object == arm for m in o.modifiers)]  # fmt: skip
+    assert skins and arm.animation_data is not None and arm.animation_data.action is not None
