@@ -49,6 +49,25 @@ except RuntimeError as err:  # in background mode an operator's ERROR report is 
     res["generate"], res["error"] = ["CANCELLED"], str(err)
 res["actions"] = sorted(a.name for a in bpy.data.actions)
 res["tracks"] = [t.name for t in s.target.animation_data.nla_tracks]
+# the bone map through the installed package (its vendored mdd_core.mocap matcher): a rig renamed to
+# Second Life's bone names, which no preset knows, filled, saved, cleared and loaded back
+s.target = None
+bpy.ops.mdd.create_rig()
+rig = s.target
+sl = {"pelvis": "mPelvis", "L_hip": "mHipLeft", "R_hip": "mHipRight", "spine1": "mTorso", "L_knee": "mKneeLeft",
+      "R_knee": "mKneeRight", "spine2": "mSpine1", "L_ankle": "mAnkleLeft", "R_ankle": "mAnkleRight",
+      "spine3": "mChest", "L_foot": "mFootLeft", "R_foot": "mFootRight", "neck": "mNeck", "L_collar": "mCollarLeft",
+      "R_collar": "mCollarRight", "head": "mHead", "L_shoulder": "mShoulderLeft", "R_shoulder": "mShoulderRight",
+      "L_elbow": "mElbowLeft", "R_elbow": "mElbowRight", "L_wrist": "mWristLeft", "R_wrist": "mWristRight"}
+for joint, bone in sl.items():
+    rig.data.bones[joint].name = bone
+res["fill"] = sorted(bpy.ops.mdd.fill_bone_map())
+res["filled"] = {r.joint: r.bone for r in s.bone_map}
+map_path = out + ".map.json"
+res["save"] = sorted(bpy.ops.mdd.save_bone_map(filepath=map_path))
+s.bone_map.clear()
+res["load"] = sorted(bpy.ops.mdd.load_bone_map(filepath=map_path))
+res["loaded"] = {r.joint: r.bone for r in s.bone_map}
 addon_utils.disable(mod, default_set=True)
 res["registered_after_disable"] = hasattr(bpy.types, "MDD_OT_generate")
 json.dump(res, open(out, "w"))
@@ -126,6 +145,9 @@ def test_installed_extension_generates_through_the_worker_with_the_vendored_core
     assert res["generate"] == ["FINISHED"]
     assert res["actions"] == ["a person jumps [0]", "a person jumps [1]"] and len(res["tracks"]) == 2
     assert res["registered_after_disable"] is False
+    assert res["fill"] == res["save"] == res["load"] == ["FINISHED"]
+    assert res["filled"]["L_elbow"] == "mElbowLeft" and res["filled"]["R_foot"] == "mFootRight"
+    assert res["loaded"] == res["filled"]
 
 
 def test_zip_contents_enable_on_the_legacy_path(addon_zip, tmp_path, bpy_scene):
