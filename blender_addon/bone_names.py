@@ -1,6 +1,6 @@
 """Which bone of a user's armature is which SMPL joint, without ``bpy``.
 
-Three ways, tried in this order by :func:`guess_mapping`:
+Where a bone map comes from (:func:`guess_mapping` tries 1, then 2; 3 and 4 are read from files):
 
 1. **Presets** of the rig families people bring: Mixamo (any ``mixamorig*:`` prefix), Rigify metarig
    names, the Unreal mannequin (also MPFB's and Quaternius' game-engine rigs), Character Creator /
@@ -11,9 +11,10 @@ Three ways, tried in this order by :func:`guess_mapping`:
    matcher the mocap importer uses on foreign BVH files, reads the bone names fuzzily (left/right
    written any way, twist and helper bones skipped) and lets the tree decide (the pelvis is where the
    legs meet, the chest where the arms meet). Spine joints and collars it would place between two
-   bones are left to ``sparse_rig``, which picks them from the rig's own spine chain.
+   bones, and toes a rig lacks, are left to ``sparse_rig`` (the rig's own spine chain, else virtual joints).
 3. **A mapping file** a user saved from the panel (or wrote): JSON ``{"pelvis": "Hips", ...}`` or lines
-   ``SMPL_joint bone``, the same format ``mdd import --mapping`` reads.
+   ``SMPL_joint bone``, the same format ``mdd import --mapping`` reads (:func:`read_mapping_file`).
+4. **A VRM file's own humanoid table** (:func:`vrm_mapping`), which names its bones whatever they are called.
 
 Whatever is found fills the panel's bone map, where the user can correct it; ``retarget_math.check_mapping``
 and ``sparse_rig`` then judge it against the rig's hierarchy.
