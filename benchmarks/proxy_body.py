@@ -27,43 +27,23 @@ sys.path.insert(0, str(ROOT / "tests" / "blender"))
 import bpy  # noqa: E402
 from addon_helpers import fixture_motion  # noqa: E402
 from body_measures import evaluated_vertices, measures  # noqa: E402
+from workbench import look_at, ortho_camera, studio_scene  # noqa: E402
 
 from blender_addon import keying, rig  # noqa: E402
 from blender_addon import posemath as pm  # noqa: E402
-from blender_addon.render import check_egl  # noqa: E402
 
 PANEL = (224, 360)  # width, height of one panel
 POSES = (("upstream_012314", 0.55), ("01_walk_turn", 0.3))  # motion, where in it (fraction of its frames)
 SKIN = (0.86, 0.62, 0.45, 1.0)
 
 
-def _look_at(cam: bpy.types.Object, target: np.ndarray, direction: np.ndarray, distance: float) -> None:
-    from mathutils import Vector
-
-    d = Vector(direction.tolist()).normalized()
-    cam.location = Vector(target.tolist()) + d * distance
-    cam.rotation_euler = (-d).to_track_quat("-Z", "Y").to_euler()
-
-
 def render(out: Path) -> Path:
     """The picture: the template rig's rest, then each of ``POSES`` on a rig fitted to its motion."""
     from PIL import Image, ImageDraw
 
-    check_egl()
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sc = bpy.context.scene
-    sc.render.engine = "BLENDER_WORKBENCH"
-    sc.render.resolution_x, sc.render.resolution_y = PANEL
-    sc.render.resolution_percentage = 100
-    sc.render.image_settings.file_format = "PNG"
-    sc.render.image_settings.color_mode = "RGB"
-    sc.view_settings.view_transform = "Standard"
-    sh = sc.display.shading
-    sh.light, sh.color_type, sh.show_shadows, sh.show_cavity = "STUDIO", "OBJECT", True, True
-    sh.background_type, sh.background_color = "VIEWPORT", (0.95, 0.95, 0.95)
-    sc.display.light_direction = (0.4, 0.3, 0.85)
-    sc.world = bpy.data.worlds.new("bg")
-    sc.world.color = (0.93, 0.93, 0.93)
+    studio_scene(sc, PANEL)
     rigs = [("rest (T-pose)", rig.build_rig(sc, name="rest", proxy_mesh=True), 1)]
     for motion, where in POSES:
         joints = fixture_motion(motion)
@@ -72,11 +52,7 @@ def render(out: Path) -> Path:
         rigs.append((f"{motion}, frame {round(where * len(joints))}", obj, max(1, round(where * len(joints)))))
     for _, obj, _ in rigs:
         rig.proxy_meshes(obj)[0].color = SKIN
-    cam_data = bpy.data.cameras.new("cam")
-    cam_data.type, cam_data.ortho_scale, cam_data.clip_end = "ORTHO", 2.3, 200.0
-    cam = bpy.data.objects.new("cam", cam_data)
-    sc.collection.objects.link(cam)
-    sc.camera = cam
+    cam = ortho_camera(sc, 2.3)
     me = bpy.data.meshes.new("floor")
     floor = bpy.data.objects.new("floor", me)
     floor.color = (0.75, 0.77, 0.8, 1.0)
@@ -100,7 +76,7 @@ def render(out: Path) -> Path:
             fwd /= np.linalg.norm(fwd)
             side = np.cross([0.0, 0.0, 1.0], fwd)  # the figure's right
             view = fwd * math.cos(math.radians(35)) + side * math.sin(math.radians(35)) + [0, 0, 0.22]
-            _look_at(cam, np.array([centre[0], centre[1], lo[2] + 0.48 * (hi[2] - lo[2]) + 0.05]), view, 10.0)
+            look_at(cam, np.array([centre[0], centre[1], lo[2] + 0.48 * (hi[2] - lo[2]) + 0.05]), view, 10.0)
             sc.render.filepath = str(Path(tmp) / f"{i}.png")
             bpy.ops.render.render(write_still=True)
             panels.append((label, Image.open(sc.render.filepath).convert("RGB")))

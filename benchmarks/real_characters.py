@@ -50,10 +50,10 @@ import bpy  # noqa: E402
 import imported_rigs as ir  # noqa: E402
 import real_characters as rc  # noqa: E402
 from addon_helpers import fixture_motion  # noqa: E402
+from workbench import look_at, ortho_camera, studio_scene  # noqa: E402
 
 from blender_addon import placement, retarget, sparse_rig  # noqa: E402
 from blender_addon import posemath as pm  # noqa: E402
-from blender_addon.render import check_egl  # noqa: E402
 
 MOTIONS = ("upstream_012314", "01_walk_turn")
 RENDER_MOTION = "upstream_012314"
@@ -97,40 +97,18 @@ def refusal(c: rc.Character) -> str:
     return "(not refused)"
 
 
-def _look_at(cam, target: np.ndarray, direction: np.ndarray, distance: float) -> None:
-    from mathutils import Vector
-
-    d = Vector(direction.tolist()).normalized()
-    cam.location = Vector(target.tolist()) + d * distance
-    cam.rotation_euler = (-d).to_track_quat("-Z", "Y").to_euler()
-
-
 def render(row: dict, out: Path) -> Path:
     """Five poses of the keyed motion on the character, side by side, one PNG."""
     from PIL import Image, ImageDraw
 
-    check_egl()
     obj = row["_obj"]
     sc = bpy.context.scene
-    sc.render.engine = "BLENDER_WORKBENCH"
-    sc.render.resolution_x, sc.render.resolution_y = PANEL
-    sc.render.resolution_percentage = 100
-    sc.render.image_settings.file_format = "PNG"
-    sc.render.image_settings.color_mode = "RGB"
-    sc.view_settings.view_transform = "Standard"
-    sc.display.shading.light = "STUDIO"
-    sc.display.shading.color_type = "OBJECT"
-    sc.display.shading.show_shadows = True
-    sc.display.light_direction = (0.4, 0.3, 0.85)
-    world = bpy.data.worlds.new("bg")
-    world.color = (0.93, 0.93, 0.93)
-    sc.world = world
+    studio_scene(sc, PANEL)
+    sc.display.shading.show_cavity = False  # as the pictures were first made
     for o in bpy.data.objects:  # the character's skin only: props the file carries beside it are not shown
         if o.type == "MESH":
             o.color = (0.86, 0.62, 0.45, 1.0)
             o.hide_render = not any(m.type == "ARMATURE" and m.object == obj for m in o.modifiers)
-    sc.display.shading.background_type = "VIEWPORT"
-    sc.display.shading.background_color = (0.95, 0.95, 0.95)
     rest = row["_rest_world"]
     left = rest[pm.L_HIP] - rest[pm.R_HIP]
     forward = np.cross(left, [0.0, 0.0, 1.0])
@@ -143,13 +121,7 @@ def render(row: dict, out: Path) -> Path:
     floor = bpy.data.objects.new("floor", me)
     floor.color = (0.75, 0.77, 0.8, 1.0)
     sc.collection.objects.link(floor)
-    cam_data = bpy.data.cameras.new("cam")
-    cam_data.type = "ORTHO"
-    cam_data.ortho_scale = height * 1.3
-    cam_data.clip_end = 200.0
-    cam = bpy.data.objects.new("cam", cam_data)
-    sc.collection.objects.link(cam)
-    sc.camera = cam
+    cam = ortho_camera(sc, height * 1.3)
     frames = np.linspace(1, row["frames"], POSES + 2)[1:-1].round().astype(int)
     view = forward * math.cos(math.radians(35)) + side * math.sin(math.radians(35)) + np.array([0, 0, 0.25])
     panels = []
@@ -158,7 +130,7 @@ def render(row: dict, out: Path) -> Path:
             sc.frame_set(int(f))
             pelvis = ir.evaluated_heads(obj, [row["_pelvis"]], [int(f)])[0, 0]
             target = np.array([pelvis[0], pelvis[1], floor_z + height * 0.45])
-            _look_at(cam, target, view, 10.0)
+            look_at(cam, target, view, 10.0)
             sc.render.filepath = str(Path(tmp) / f"{i}.png")
             bpy.ops.render.render(write_still=True)
             panels.append(Image.open(sc.render.filepath).convert("RGB"))
