@@ -5,7 +5,7 @@
 The characters of ``tests/blender/real_characters.py`` (sources, licences and SHA-256 in
 ``tests/data/characters/LICENSE.md``; the files are looked for in ``$MDD_CHARACTERS``, else in
 ``tests/data/characters``), each imported with Blender's importer at its defaults, mapped as batch
-``--target`` maps it (``retarget.guess_mapping``, a VRM's own humanoid table, or a mapping file) and keyed with
+``--target`` maps it (``retarget.guess_mapping``, or a VRM's own humanoid table) and keyed with
 ``retarget.retarget_motion`` (foot lock off) from:
 
 * ``upstream_012314``: real HumanML3D joints (``tests/fixtures/humanml3d_repr``, 170 frames);
@@ -70,7 +70,7 @@ def measure(c: rc.Character, motion: str) -> dict:
     path = rc.path_of(c)
     obj = rc.import_character(path)
     mapping = rc.character_mapping(c, obj, path)
-    preset = c.preset if c.preset in ("VRM table", "mapping file") else retarget.guess_mapping(obj)[0]
+    preset = c.preset if c.preset == "VRM table" else retarget.guess_mapping(obj)[0]
     full, virtual = sparse_rig.sparse_mapping(obj, mapping)
     joints = fixture_motion(motion)
     t0 = time.perf_counter()

@@ -8,7 +8,9 @@ Rokoko, OptiTrack Motive, Vicon, Unreal Mannequin, Second Life/OpenSim, Truebone
    ``Character1_``, ``CC_Base_``, ``DEF-``); names split into words at case changes and
    separators (``RightUpLeg`` -> right up leg, ``lShldr`` -> l shldr, ``thigh_l`` -> thigh l,
    ``rhip`` -> r hip). A side is ``left``/``l``/``lft`` or ``right``/``r``/``rt``; the words
-   that matter are the foot (foot, ankle), the hand (hand, wrist), toes, head and neck.
+   that matter are the foot (foot, ankle), the hand (hand, wrist), toes, head and neck. A rig that names
+   no foot, hand or head (``leg_joint_L_3``, ``Skeleton_neck_joint_2``) gets the end of its leg, arm and
+   neck chains instead.
 2. **The tree.** The foot and hand of each side are the shallowest joints so named; the
    pelvis is where the two legs meet, the chest where the two arms meet. Along the chain
    from the root to a foot (twist, roll and helper joints skipped) the last three joints are
@@ -44,6 +46,7 @@ _HELPER = {
     "twist", "roll", "nub", "end", "site", "null", "helper", "dummy", "share", "ik", "pole", "target", "effector",
 }  # fmt: skip
 _FINGER = {"thumb", "index", "middle", "ring", "pinky", "little", "finger", "fingers", "pinkie"}
+_LEG, _ARM = {"leg", "thigh", "shin", "knee", "calf"}, {"arm", "forearm", "elbow"}  # limbs without a named end
 _KEYWORDS = _FOOT | _HAND | _TOE | {"head", "neck", "hip", "hips", "knee", "shoulder", "elbow", "shldr", "collar",
                                     "thigh", "shin", "arm", "leg", "forearm", "clavicle", "pelvis", "spine", "chest"}
 
@@ -118,6 +121,20 @@ class _Tree:
         ]  # fmt: skip
         return min(found, key=lambda k: (self.depth[k], k)) if found else None
 
+    def limb_end(self, limb: set[str], side: str, part: str) -> int | None:
+        """The ankle (``part='foot'``) or wrist of a limb whose joints are named only ``limb`` words and a side: the
+        deepest such joint, or for a foot the one above it when it ends a chain of four or more (hip, knee, ankle,
+        toe)."""
+        named = [k for k, w in enumerate(self.words)
+                 if set(w) & limb and side_of(w) == side and not set(w) & (_FINGER | _HELPER) and not self.helper(k)]
+        if not named:
+            return None
+        end = max(named, key=lambda k: (self.depth[k], k))
+        chain = [k for k in self.path(end) if k in named]
+        if part == "foot" and len(chain) >= 4 and not self.children.get(end):
+            return self.parents[end]
+        return end
+
     def lca(self, a: int, b: int) -> int:
         pa = self.path(a)
         pb = set(self.path(b))
@@ -140,6 +157,8 @@ def match_humanoid(names: Sequence[str], parents: Sequence[int], rest: np.ndarra
     for side, word in (("L", "left"), ("R", "right")):
         for part, wanted in (("foot", _FOOT), ("hand", _HAND)):
             k = tree.shallowest(wanted, side)
+            if k is None:  # no foot or hand by name: the end of the limb named leg or arm (Khronos' CesiumMan)
+                k = tree.limb_end(_LEG if part == "foot" else _ARM, side, part)
             if k is None:
                 problems.append(f"no joint named like a {word} {part} ({' or '.join(sorted(wanted))})")
             else:
@@ -176,6 +195,11 @@ def match_humanoid(names: Sequence[str], parents: Sequence[int], rest: np.ndarra
         }  # fmt: skip
         joints[f"{side}_foot"] = Point(names[toe if toe is not None else ankle])  # toes=False: the ankle itself
     head = tree.shallowest({"head"}, None)
+    if head is None:  # no head by name: the last joint of a neck chain of two or more (neck_joint_1, neck_joint_2)
+        necks = [k for k, w in enumerate(tree.words) if "neck" in w and chest in tree.path(k) and k != chest]
+        last = max(necks, key=lambda k: (tree.depth[k], k), default=None)
+        if last is not None and not tree.children.get(last) and sum(k in necks for k in tree.path(last)) >= 2:
+            head = last
     if head is None or chest not in tree.path(head):
         problems.append(f"no joint named like a head below the chest {names[chest]!r}")
     if problems:

@@ -27,23 +27,12 @@ class Character:
     key: str
     file: str
     sha256: str
-    preset: str  # what the mapping is found by (retarget.guess_mapping's preset, or "VRM table", "mapping file")
+    preset: str  # what the mapping is found by (retarget.guess_mapping's preset, or "VRM table")
     note: str
     missing: tuple[str, ...] = ()  # SMPL joints the rig has no bone for (virtual joints, sparse_rig)
     picture: bool = False  # its licence lets the README show a render of it
-    mapping: tuple[tuple[str, str], ...] = ()  # a mapping file's rows (SMPL joint, bone) where names do not say
     refused: str = ""  # the one-line refusal expected (a rig that cannot be keyed), as a regular expression
 
-
-# CesiumMan's bones say neither foot nor hand: a user's mapping file (the panel's Save Bone Map) says which is which
-_CESIUM = (("pelvis", "Skeleton_torso_joint_1"), ("spine1", "Skeleton_torso_joint_2"), ("spine3", "torso_joint_3"),
-           ("neck", "Skeleton_neck_joint_1"), ("head", "Skeleton_neck_joint_2"),
-           ("L_shoulder", "Skeleton_arm_joint_L__4_"), ("L_elbow", "Skeleton_arm_joint_L__3_"),
-           ("L_wrist", "Skeleton_arm_joint_L__2_"), ("R_shoulder", "Skeleton_arm_joint_R"),
-           ("R_elbow", "Skeleton_arm_joint_R__2_"), ("R_wrist", "Skeleton_arm_joint_R__3_"),
-           ("L_hip", "leg_joint_L_1"), ("L_knee", "leg_joint_L_2"), ("L_ankle", "leg_joint_L_3"),
-           ("L_foot", "leg_joint_L_5"), ("R_hip", "leg_joint_R_1"), ("R_knee", "leg_joint_R_2"),
-           ("R_ankle", "leg_joint_R_3"), ("R_foot", "leg_joint_R_5"))  # fmt: skip
 
 CHARACTERS: tuple[Character, ...] = (
     Character(
@@ -108,10 +97,10 @@ CHARACTERS: tuple[Character, ...] = (
     ),
     Character(
         "cesium_man", "CesiumMan.glb", "d9331e2448b9926a95fdf80f7ee1eff0be8b2c8eb12d503bfbe96aa3a9a59411",
-        "mapping file",
-        "Khronos' CesiumMan (19 joints named Skeleton_torso_joint_1, leg_joint_L_3, ...): no name says foot or "
-        "hand, so a mapping file maps it; no collars (virtual)", missing=("spine2", "L_collar", "R_collar"),
-        picture=True, mapping=_CESIUM,
+        "HIERARCHY",
+        "Khronos' CesiumMan (19 joints named Skeleton_torso_joint_1, leg_joint_L_3, ...): no name says foot, hand "
+        "or head, so the matcher takes the ends of its leg, arm and neck chains; no collars (virtual)",
+        missing=("spine2", "L_collar", "R_collar"), picture=True,
     ),
     Character(
         "lowpoly_kobold", "LowPolyBoldV2_OverteItems.fbx",
@@ -172,18 +161,11 @@ def import_character(path: Path):
 
 
 def character_mapping(c: Character, obj, path: Path) -> dict[str, str]:
-    """The bone map batch ``--target`` uses for ``c``'s file (``batch.target_mapping``: the guess, a VRM's own
-    table, and ``c.mapping`` as a mapping file over them)."""
-    import tempfile
+    """The bone map batch ``--target`` uses for ``c``'s file (``batch.target_mapping``: the guess, or a VRM's own
+    humanoid table over it)."""
+    from blender_addon import batch, retarget
 
-    from blender_addon import batch, bone_names, retarget
-
-    mapping_file = None
-    with tempfile.TemporaryDirectory() as tmp:
-        if c.mapping:
-            mapping_file = Path(tmp) / f"{c.key}.json"
-            bone_names.write_mapping_file(mapping_file, dict(c.mapping), armature=obj.name)
-        found = batch.target_mapping(obj, path, mapping_file)
+    found = batch.target_mapping(obj, path)
     return found if found is not None else retarget.guess_mapping(obj)[1]
 
 

@@ -116,6 +116,21 @@ def test_a_rig_without_toe_bones_maps_all_but_the_toes_and_mocap_still_needs_the
         match_humanoid(sub_bones, sub_parents, heads)  # a mocap file must have its toes
 
 
+def test_limbs_named_without_foot_hand_or_head_map_by_their_chains():
+    """CesiumMan-style names (``leg_joint_L_3``, ``arm_joint_R_4``, ``neck_joint_2``): the ends of the leg, arm and
+    neck chains stand for the ankle and toe, the wrist and the head."""
+    names = {"pelvis": "torso_joint_1", "spine1": "torso_joint_2", "spine2": "torso_joint_3",
+             "spine3": "torso_joint_4", "neck": "neck_joint_1", "head": "neck_joint_2"}
+    for side in "LR":
+        names |= {f"{side}_{j}": f"leg_joint_{side}_{k}" for k, j in enumerate(("hip", "knee", "ankle", "foot"), 1)}
+        names |= {f"{side}_{j}": f"arm_joint_{side}_{k}"
+                  for k, j in enumerate(("collar", "shoulder", "elbow", "wrist"), 1)}  # fmt: skip
+    bones, parents, _ = _tree(names)
+    mapping = bn.match_hierarchy(bones, parents, _rest())
+    assert {j: b for j, b in mapping.items() if not j.startswith("spine")} == {
+        j: b for j, b in names.items() if not j.startswith("spine")}  # fmt: skip
+
+
 def test_unreadable_names_map_nothing_and_say_why():
     names = {j: f"Bone.{k:03d}" for k, j in enumerate(pm.JOINT_NAMES)}
     bones, parents, _ = _tree(names)
