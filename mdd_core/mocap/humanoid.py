@@ -157,7 +157,9 @@ def match_humanoid(names: Sequence[str], parents: Sequence[int], rest: np.ndarra
     for side, word in (("L", "left"), ("R", "right")):
         for part, wanted in (("foot", _FOOT), ("hand", _HAND)):
             k = tree.shallowest(wanted, side)
-            if k is None:  # no foot or hand by name: the end of the limb named leg or arm (Khronos' CesiumMan)
+            if k is None and not any(set(w) & wanted for w in tree.words):
+                # a rig that names no foot (hand) at all, on either side: the end of the limb named leg (arm), as
+                # Khronos' CesiumMan; one hand missing of two is a missing hand, not a forearm to take instead
                 k = tree.limb_end(_LEG if part == "foot" else _ARM, side, part)
             if k is None:
                 problems.append(f"no joint named like a {word} {part} ({' or '.join(sorted(wanted))})")

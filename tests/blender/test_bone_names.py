@@ -131,6 +131,16 @@ def test_limbs_named_without_foot_hand_or_head_map_by_their_chains():
         j: b for j, b in names.items() if not j.startswith("spine")}  # fmt: skip
 
 
+def test_one_missing_hand_is_refused_not_replaced_by_the_forearm():
+    """The chain-end rule is for rigs that name no hand at all; a rig with one hand bone gone lacks that hand."""
+    bones, parents, _ = _tree(SECOND_LIFE)
+    keep = [k for k, b in enumerate(bones) if b != "mWristLeft"]
+    where = {k: n for n, k in enumerate(keep)}
+    with pytest.raises(ValueError, match=r"^bone names: no joint named like a left hand"):
+        bn.match_hierarchy([bones[k] for k in keep], [where[parents[k]] if parents[k] >= 0 else -1 for k in keep],
+                           _rest()[keep])  # fmt: skip
+
+
 def test_unreadable_names_map_nothing_and_say_why():
     names = {j: f"Bone.{k:03d}" for k, j in enumerate(pm.JOINT_NAMES)}
     bones, parents, _ = _tree(names)
