@@ -330,11 +330,12 @@ def _key_and_write(args: argparse.Namespace, obj: bpy.types.Object | None, joint
         report({"INFO"}, f"Retargeted onto {obj.name!r} (root scale {keyed.actions[0]['mdd_root_scale']:.3f})")
     for path in args.export:
         if len(keyed.actions) == 1:
-            export.export_motion(obj, _staged(path, staged), scene=scene, y_up=args.usd_y_up)
+            export.export_motion(obj, _staged(path, staged), scene=scene, y_up=args.usd_y_up, mapping=bone_map)
             continue
         for k, act in enumerate(keyed.actions):
             out = path.with_name(f"{path.stem}_{k}{path.suffix}")
-            export.export_motion(obj, _staged(out, staged), scene=scene, sample=act, y_up=args.usd_y_up)
+            export.export_motion(obj, _staged(out, staged), scene=scene, sample=act, y_up=args.usd_y_up,
+                                 mapping=bone_map)  # fmt: skip
     if args.out:
         _save_blend(_staged(args.out, staged))
 

@@ -1,6 +1,6 @@
 """Export an animated armature: FBX and USD with Blender's exporters (BLENDER.md §7), BVH as the CLI writes it.
 
-The meshes the armature deforms (a rig's proxy body, ``rig.proxy_meshes``, or a user's character's own skin)
+The meshes the armature deforms (a rig's proxy body or a user's character's own skin)
 go into FBX and USD files with it, skinned; other meshes do not. Each export writes to a temporary file next
 to the target and renames it, so a failed export leaves no half-written file. The selection, active object,
 frame range, current frame and active sample are restored afterwards.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import os
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 import bpy
@@ -19,7 +19,7 @@ import numpy as np
 
 from . import posemath as pm
 from .keying import activate_sample
-from .rig import is_smpl_rig, proxy_meshes
+from .rig import is_smpl_rig
 
 __all__ = ["FORMATS", "export_motion", "format_of"]
 
@@ -37,7 +37,7 @@ def format_of(path: str | os.PathLike[str]) -> str:
 @contextlib.contextmanager
 def _exporting(obj: bpy.types.Object, scene: bpy.types.Scene, frames: tuple[int, int],
                sample: bpy.types.Action | None) -> Iterator[None]:  # fmt: skip
-    """Only ``obj`` (and its proxy body) selected, ``obj`` active, the scene on ``frames``, ``sample`` shown;
+    """Only ``obj`` (and the meshes it deforms) selected, ``obj`` active, the scene on ``frames``, ``sample`` shown;
     all restored on exit."""
     view_layer = bpy.context.view_layer
     selected = [o for o in view_layer.objects if o.select_get()]
@@ -76,16 +76,15 @@ def _exporting(obj: bpy.types.Object, scene: bpy.types.Scene, frames: tuple[int,
 
 
 def _bodies(obj: bpy.types.Object) -> list[bpy.types.Object]:
-    """The meshes ``obj`` deforms, in the view layer: its proxy body (``rig.build_rig(..., proxy_mesh=True)``) or
-    a user's character's own skin (any mesh with an Armature modifier on ``obj``)."""
-    layer = bpy.context.view_layer.objects
-    skinned = [m for m in layer if m.type == "MESH"
-               and any(mod.type == "ARMATURE" and mod.object == obj for mod in m.modifiers)]  # fmt: skip
-    return list(dict.fromkeys([m for m in proxy_meshes(obj) if m.name in layer.keys()] + skinned))
+    """The meshes ``obj`` deforms (an Armature modifier on it) in the view layer: a rig's proxy body
+    (``rig.build_rig(..., proxy_mesh=True)``) or a user's character's own skin."""
+    return [m for m in bpy.context.view_layer.objects if m.type == "MESH"
+            and any(mod.type == "ARMATURE" and mod.object == obj for mod in m.modifiers)]  # fmt: skip
 
 
-def smpl_bones(obj: bpy.types.Object) -> list[str]:
-    """The armature's bone for each SMPL-22 joint: its own names on an SMPL-22 rig, else the best preset's.
+def smpl_bones(obj: bpy.types.Object, mapping: Mapping[str, str] | None = None) -> list[str]:
+    """The armature's bone for each SMPL-22 joint: its own names on an SMPL-22 rig, else ``mapping``'s (the
+    panel's bone map, batch ``--mapping``), else the guessed one's.
 
     ValueError (one line, naming the missing joints) when the bones cannot all be matched.
     """
@@ -93,7 +92,8 @@ def smpl_bones(obj: bpy.types.Object) -> list[str]:
         return list(pm.JOINT_NAMES)
     from .retarget import guess_mapping, mapped_rest_pose
 
-    _, mapping = guess_mapping(obj)
+    if mapping is None:
+        _, mapping = guess_mapping(obj)
     mapped_rest_pose(obj, mapping)  # raises for a mapping that misses joints or breaks the hierarchy
     return [mapping[j] for j in pm.JOINT_NAMES]
 
@@ -109,7 +109,8 @@ def _world_heads(obj: bpy.types.Object, scene: bpy.types.Scene, bones: list[str]
     return pm.from_blender(out)
 
 
-def _write_bvh(obj: bpy.types.Object, scene: bpy.types.Scene, tmp: str, frames: tuple[int, int]) -> None:
+def _write_bvh(obj: bpy.types.Object, scene: bpy.types.Scene, tmp: str, frames: tuple[int, int],
+               mapping: Mapping[str, str] | None = None) -> None:  # fmt: skip
     """The CLI's BVH (``mdd_core.export.bvh``: Y up, centimetres, SMPL-22 hierarchy) of the evaluated pose.
 
     Blender's own BVH exporter writes armature space (Z up for Blender rigs, metres), which
@@ -118,7 +119,7 @@ def _write_bvh(obj: bpy.types.Object, scene: bpy.types.Scene, tmp: str, frames: 
     """
     from mdd_core.export.bvh import format_bvh
 
-    bones = smpl_bones(obj)
+    bones = smpl_bones(obj, mapping)
     mw = np.array(obj.matrix_world)
     rest = pm.from_blender(np.array([obj.data.bones[b].head_local for b in bones]) @ mw[:3, :3].T + mw[:3, 3])
     joints = _world_heads(obj, scene, bones, range(frames[0], frames[1] + 1))
@@ -159,6 +160,7 @@ def export_motion(
     frame_range: tuple[int, int] | None = None,
     sample: bpy.types.Action | None = None,
     y_up: bool = False,
+    mapping: Mapping[str, str] | None = None,
     report: Callable[..., object] | None = None,
 ) -> Path:
     """Write ``obj``'s animation to ``path`` (.bvh, .fbx, .usd/.usda/.usdc) and return the path.
@@ -166,7 +168,8 @@ def export_motion(
     ``frame_range`` defaults to the scene's; ``sample`` (an action from ``key_motion``)
     exports that sample instead of the one shown. ``y_up`` writes USD with Y up (BVH is
     always Y up in centimetres, as the CLI writes it; FBX always Y up). USD files carry 20 time codes per second
-    when the scene runs at 20 fps.
+    when the scene runs at 20 fps. ``mapping`` (SMPL joint -> bone) says which bones a BVH of a user's rig writes
+    (None: the guessed ones).
     """
     scene = scene or bpy.context.scene
     out = Path(path)
@@ -182,7 +185,7 @@ def export_motion(
     try:
         with _exporting(obj, scene, (int(frames[0]), int(frames[1])), sample):
             if kind == "BVH":
-                _write_bvh(obj, scene, str(tmp), (int(frames[0]), int(frames[1])))
+                _write_bvh(obj, scene, str(tmp), (int(frames[0]), int(frames[1])), mapping)
             else:
                 _write(kind, str(tmp), frames, y_up)
         if not tmp.is_file() or tmp.stat().st_size == 0:

@@ -330,7 +330,8 @@ class MDD_OT_export_motion(bpy.types.Operator, ExportHelper):
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.scene.mdd.target or context.active_object
         try:
-            export.export_motion(obj, self.filepath, scene=context.scene, report=self.report)
+            export.export_motion(obj, self.filepath, scene=context.scene, mapping=bone_mapping(context.scene.mdd),
+                                 report=self.report)  # fmt: skip
         except _EXPECTED as err:
             return _fail(self, err)
         return {"FINISHED"}

@@ -277,8 +277,12 @@ def test_batch_target_with_a_mapping_file(bpy_scene, tmp_path, capsys):
     assert "unmapped required bones" in capsys.readouterr().err
     mapping = tmp_path / "plain.txt"
     mapping.write_text("".join(f"{j} {b}\n" for j, b in names.items()))
-    assert batch.main([*base, "--mapping", str(mapping), "--out", str(tmp_path / "out.blend")]) == 0
+    bvh = tmp_path / "walk.bvh"  # the BVH of the character's motion names its bones by the same map
+    assert batch.main([*base, "--mapping", str(mapping), "--out", str(tmp_path / "out.blend"), "--export",
+                       str(bvh)]) == 0  # fmt: skip
     assert (tmp_path / "out.blend").is_file()
+    text = bvh.read_text()
+    assert text.count("ROOT ") + text.count("JOINT ") == 22
     mapping.write_text("pelvis Bone.999\n")
     out = tmp_path / "again.blend"
     assert batch.main([*base, "--mapping", str(mapping), "--out", str(out)]) == 2

@@ -8,6 +8,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
 
+from body_measures import evaluated_vertices  # noqa: E402
+
 from blender_addon import posemath as pm  # noqa: E402
 from blender_addon import rig  # noqa: E402
 from blender_addon.operators import PREVIEW_IMAGE as PREVIEW  # noqa: E402
@@ -17,15 +19,6 @@ def _counts() -> dict[str, int]:
     return {k: len(getattr(bpy.data, k)) for k in ("objects", "meshes", "armatures", "actions", "images", "scenes")}
 
 
-def _evaluated_vertices(obj) -> np.ndarray:
-    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-    mesh = ev.to_mesh()
-    co = np.zeros(len(mesh.vertices) * 3)
-    mesh.vertices.foreach_get("co", co)
-    ev.to_mesh_clear()
-    return co.reshape(-1, 3)
-
-
 def test_proxy_mesh_is_skinned_to_every_bone_and_follows_the_pose(bpy_scene):
     obj = rig.build_rig(bpy_scene, proxy_mesh=True)
     (body,) = rig.proxy_meshes(obj)
@@ -33,7 +26,7 @@ def test_proxy_mesh_is_skinned_to_every_bone_and_follows_the_pose(bpy_scene):
     assert [g.name for g in body.vertex_groups] == list(pm.JOINT_NAMES)
     mods = [m for m in body.modifiers if m.type == "ARMATURE"]
     assert len(mods) == 1 and mods[0].object == obj
-    rest = _evaluated_vertices(body)
+    rest = evaluated_vertices(body)  # world = armature space: the new rig sits at the origin
     # the body wraps the skeleton: every joint has vertices within 12 cm of it (the spine's, inside the torso)
     heads = np.array([obj.data.bones[n].head_local for n in pm.JOINT_NAMES])
     assert np.linalg.norm(rest[:, None] - heads[None], axis=2).min(axis=0).max() < 0.12
@@ -44,7 +37,7 @@ def test_proxy_mesh_is_skinned_to_every_bone_and_follows_the_pose(bpy_scene):
     shin = weights[:, pm.L_KNEE] > 0
     obj.pose.bones["L_knee"].rotation_quaternion = (np.cos(0.5), np.sin(0.5), 0.0, 0.0)  # 1 rad about X
     bpy.context.view_layer.update()
-    posed = _evaluated_vertices(body)
+    posed = evaluated_vertices(body)
     assert np.linalg.norm(posed[shin] - rest[shin], axis=1).max() > 0.1  # the shin swings with its bone
     # the bone and its children move; nothing else does
     untouched = weights[:, [pm.L_KNEE, pm.L_ANKLE, pm.L_FOOT]].sum(axis=1) == 0
